@@ -1,0 +1,49 @@
+"""Task registry. Every subpackage of ``ihac_cli.envs`` is an env family exposing ``TASKS``."""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from functools import lru_cache
+
+from ..errors import UserError
+from .base import Option, Task
+
+__all__ = ["Option", "Task", "all_tasks", "get_task", "task_names"]
+
+
+@lru_cache(maxsize=1)
+def _registry() -> tuple[dict[str, Task], dict[str, str]]:
+    tasks: dict[str, Task] = {}
+    aliases: dict[str, str] = {}
+    for info in pkgutil.iter_modules(__path__):
+        if not info.ispkg:
+            continue
+        family = importlib.import_module(f"{__name__}.{info.name}")
+        for task in getattr(family, "TASKS", []):
+            tasks[task.name] = task
+            for alias in (task.name, *task.aliases):
+                aliases[alias.lower()] = task.name
+        default = getattr(family, "FAMILY_DEFAULT", None)
+        if default:
+            aliases.setdefault(family.FAMILY.lower(), default)
+    return tasks, aliases
+
+
+def all_tasks() -> list[Task]:
+    return list(_registry()[0].values())
+
+
+def task_names() -> list[str]:
+    return [t.name for t in all_tasks()]
+
+
+def get_task(name: str) -> Task:
+    """Resolve a task by name, abbreviation or family alias, case-insensitively."""
+    tasks, aliases = _registry()
+    key = aliases.get(str(name).strip().lower())
+    if key is None:
+        names = ", ".join(f"{t.name} ({'/'.join(t.aliases)})" if t.aliases else t.name for t in tasks.values())
+        families = sorted({t.family for t in tasks.values()})
+        raise UserError(f"unknown env {name!r}; valid names: {names}; family aliases: {', '.join(families)}")
+    return tasks[key]

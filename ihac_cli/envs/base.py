@@ -1,0 +1,60 @@
+"""The task contract: everything the trainer, the teacher and the CLI need to know about a task.
+
+A family (``envs/<family>/``) exposes ``TASKS: list[Task]``; the registry in
+``ihac_cli.envs`` discovers families by scanning this package, so adding a family means
+adding one folder.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Option:
+    """A high-level option as offered to the teacher: ``kind`` names the skill, ``target``
+    the object it acts on (family-specific, hashable), ``label`` the text shown in prompts."""
+
+    kind: str
+    target: Any = None
+    label: str = ""
+
+    def __str__(self) -> str:
+        return self.label or self.kind
+
+
+@dataclass(frozen=True)
+class Task:
+    """One task: env factory, Trans, options, ActionNet, expert, success test and preset.
+
+    All of ``trans``, ``options``, ``action_net`` and ``expert`` are pure functions of the
+    policy's observation, so they work on batches from vector envs and need no env handle.
+    """
+
+    name: str
+    family: str
+    env_id: str
+    make_env: Callable[..., gym.Env]
+    trans: Callable[[np.ndarray], str]
+    options: Callable[[np.ndarray], list[Option]]
+    action_net: Callable[[Option, np.ndarray], np.ndarray]
+    expert: Callable[[np.ndarray], Option]
+    action_names: tuple[str, ...]
+    max_steps: int
+    aliases: tuple[str, ...] = ()
+    description: str = ""
+    #: Extra per-task overrides on top of the family's preset from the paper's tables.
+    preset_overrides: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.action_names)
+
+    @staticmethod
+    def is_success(info: dict[str, Any]) -> bool:
+        """Episode success as the env reports it in its final ``info``."""
+        return bool(info.get("success", False))

@@ -1,0 +1,57 @@
+"""MiniGrid family: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (DESIGN §3)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from ..base import Task
+from . import skills
+from .rooms import ACTION_NAMES, KeyInBoxEnv, RandomBoxKeyEnv, SimpleDoorKeyEnv, TwoDoorKeyEnv
+
+FAMILY = "minigrid"
+#: The family's name also selects this task (``--env minigrid``).
+FAMILY_DEFAULT = "SimpleDoorKey"
+
+_SPECS = [
+    # name, env class, aliases, max steps, description
+    ("SimpleDoorKey", SimpleDoorKeyEnv, ("SDK",), 150, "find the key, open the locked door"),
+    ("TwoDoorKey", TwoDoorKeyEnv, ("TDK", "TwoDoor"), 150, "20x20 room, key in the centre, open either of two doors"),
+    ("KeyInBox", KeyInBoxEnv, ("KIB",), 100, "the key is inside a box"),
+    ("RandomBoxKey", RandomBoxKeyEnv, ("RBK", "RandomDoorKey"), 100, "the key is in the box or beside it"),
+]
+
+
+def _register(name: str, cls: type, max_steps: int) -> str:
+    env_id = f"ihac/{name}-v0"
+    if env_id not in gym.registry:
+        # MiniGrid counts steps itself and truncates at max_steps; no TimeLimit on top.
+        gym.register(env_id, entry_point=cls, kwargs={"max_steps": max_steps}, disable_env_checker=True)
+    return env_id
+
+
+def _make(env_id: str):
+    def make_env(**kwargs) -> gym.Env:
+        return gym.make(env_id, **kwargs)
+
+    return make_env
+
+
+TASKS: list[Task] = []
+for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
+    _id = _register(_name, _cls, _max_steps)
+    TASKS.append(
+        Task(
+            name=_name,
+            family=FAMILY,
+            env_id=_id,
+            make_env=_make(_id),
+            trans=skills.trans,
+            options=skills.options,
+            action_net=skills.action_net,
+            expert=skills.expert,
+            action_names=ACTION_NAMES,
+            max_steps=_max_steps,
+            aliases=_aliases,
+            description=_desc,
+        )
+    )

@@ -1,0 +1,132 @@
+"""Path planning on the memory map: A* over (x, y, direction) poses.
+
+Only what the agent has seen is used: unseen cells are never walked through, so the
+teacher knows no more than the student's observation shows.
+"""
+
+from __future__ import annotations
+
+import heapq
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from minigrid.core.constants import OBJECT_TO_IDX
+
+from .rooms import AGENT
+
+LEFT, RIGHT, FORWARD, PICKUP, DROP, TOGGLE = range(6)
+# Direction vectors as MiniGrid numbers them: 0 east, 1 south, 2 west, 3 north.
+DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))
+UNSEEN, EMPTY, FLOOR, DOOR, GOAL = (OBJECT_TO_IDX[k] for k in ("unseen", "empty", "floor", "door", "goal"))
+
+
+@dataclass(frozen=True)
+class View:
+    """The agent-centric facts a skill needs, read once from a memory-map observation."""
+
+    obj: np.ndarray  # (W, H) object ids, agent cell included
+    pos: tuple[int, int]
+    dir: int
+    carrying: int  # object id of the carried object, 0 if none
+    carrying_color: int
+    passable: np.ndarray  # (W, H) bool: known and walkable
+
+    @property
+    def front(self) -> tuple[int, int]:
+        dx, dy = DIR_VEC[self.dir]
+        return self.pos[0] + dx, self.pos[1] + dy
+
+
+def read_view(obs: np.ndarray) -> View:
+    obj = obs[:, :, 0]
+    xs, ys = np.nonzero(obj == AGENT)
+    pos = (int(xs[0]), int(ys[0]))
+    state = obs[:, :, 2]
+    passable = (obj == EMPTY) | (obj == FLOOR) | (obj == GOAL) | ((obj == DOOR) & (state == 0))
+    passable[pos] = True
+    return View(
+        obj=obj,
+        pos=pos,
+        dir=int(obs[pos[0], pos[1], 3]) - 1,
+        carrying=int(obs[pos[0], pos[1], 1]),
+        carrying_color=int(obs[pos[0], pos[1], 2]),
+        passable=passable,
+    )
+
+
+def _successors(x: int, y: int, d: int, passable: np.ndarray):
+    yield LEFT, (x, y, (d - 1) % 4)
+    yield RIGHT, (x, y, (d + 1) % 4)
+    dx, dy = DIR_VEC[d]
+    nx, ny = x + dx, y + dy
+    if 0 <= nx < passable.shape[0] and 0 <= ny < passable.shape[1] and passable[nx, ny]:
+        yield FORWARD, (nx, ny, d)
+
+
+def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
+    """First action of a shortest action sequence that leaves the agent facing one of
+    ``targets`` (A*; heuristic: Manhattan distance to the nearest target minus one, which
+    never overestimates). ``None`` if no target can be reached; -1 if already facing one."""
+    if not targets:
+        return None
+    if view.front in targets:
+        return -1
+    tlist = list(targets)
+
+    def h(x: int, y: int) -> int:
+        return max(0, min(abs(x - tx) + abs(y - ty) for tx, ty in tlist) - 1)
+
+    start = (view.pos[0], view.pos[1], view.dir)
+    counter = 0  # deterministic tie-breaking in the heap: FIFO among equal f
+    frontier = [(h(start[0], start[1]), 0, counter, start, -1)]
+    best = {start: 0}
+    while frontier:
+        _, g, _, (x, y, d), first = heapq.heappop(frontier)
+        if g > best.get((x, y, d), 1 << 30):
+            continue
+        dx, dy = DIR_VEC[d]
+        if (x + dx, y + dy) in targets:
+            return first
+        for action, nxt in _successors(x, y, d, view.passable):
+            ng = g + 1
+            if ng < best.get(nxt, 1 << 30):
+                best[nxt] = ng
+                counter += 1
+                heapq.heappush(frontier, (ng + h(nxt[0], nxt[1]), ng, counter, nxt, action if first < 0 else first))
+    return None
+
+
+def frontier_cells(view: View) -> set[tuple[int, int]]:
+    """Unseen cells next to a known walkable cell: the places where looking reveals more."""
+    unseen = view.obj == UNSEEN
+    w, h = unseen.shape
+    near = np.zeros_like(unseen)
+    p = view.passable
+    near[1:, :] |= p[:-1, :]
+    near[:-1, :] |= p[1:, :]
+    near[:, 1:] |= p[:, :-1]
+    near[:, :-1] |= p[:, 1:]
+    xs, ys = np.nonzero(unseen & near)
+    return set(zip(xs.tolist(), ys.tolist()))
+
+
+def explore_action(view: View) -> int | None:
+    """First action towards the nearest pose that faces a frontier cell (breadth-first,
+    since all frontier cells are equally good goals)."""
+    targets = frontier_cells(view)
+    if not targets:
+        return None
+    start = (view.pos[0], view.pos[1], view.dir)
+    seen = {start}
+    queue = deque([(start, -1)])
+    while queue:
+        (x, y, d), first = queue.popleft()
+        dx, dy = DIR_VEC[d]
+        if (x + dx, y + dy) in targets:
+            return first
+        for action, nxt in _successors(x, y, d, view.passable):
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append((nxt, action if first < 0 else first))
+    return None

@@ -1,0 +1,110 @@
+"""Trans, options, ActionNet and the expert for the MiniGrid tasks; all read the memory map."""
+
+from __future__ import annotations
+
+import numpy as np
+from minigrid.core.constants import OBJECT_TO_IDX
+
+from ..base import Option
+from .planning import LEFT, PICKUP, TOGGLE, DROP, View, explore_action, plan_to_face, read_view
+from .rooms import N_ACTIONS
+
+KEY, BOX, DOOR = OBJECT_TO_IDX["key"], OBJECT_TO_IDX["box"], OBJECT_TO_IDX["door"]
+NAME = {KEY: "key", BOX: "box", DOOR: "door"}
+EXPLORE = Option("explore", None, "explore")
+
+
+def _cells(view: View, obj_id: int, obs: np.ndarray) -> list[tuple[int, int]]:
+    mask = view.obj == obj_id
+    if obj_id == DOOR:
+        mask &= obs[:, :, 2] != 0  # an open door is no longer something to act on
+    xs, ys = np.nonzero(mask)
+    return sorted(zip(xs.tolist(), ys.tolist()))
+
+
+def _known(obs: np.ndarray) -> tuple[View, dict[int, list[tuple[int, int]]]]:
+    view = read_view(obs)
+    return view, {k: _cells(view, k, obs) for k in (KEY, BOX, DOOR)}
+
+
+def _names(kind: int, cells: list[tuple[int, int]]) -> list[str]:
+    if len(cells) == 1:
+        return [NAME[kind]]
+    return [f"{NAME[kind]} {i + 1}" for i in range(len(cells))]
+
+
+def trans(obs: np.ndarray) -> str:
+    """State -> text, objects in a fixed order (keys, boxes, doors) without positions, so a
+    task has few distinct descriptions: ``Agent sees key, door, holds nothing.``"""
+    view, known = _known(obs)
+    seen = [n for k in (KEY, BOX, DOOR) for n in _names(k, known[k])]
+    holds = NAME.get(view.carrying, "nothing")
+    return f"Agent sees {', '.join(seen) if seen else 'nothing'}, holds {holds}."
+
+
+def options(obs: np.ndarray) -> list[Option]:
+    """The options offered in a state, in a fixed order; ``explore`` is always offered."""
+    view, known = _known(obs)
+    offered = [EXPLORE]
+    if view.carrying == 0:
+        for name, cell in zip(_names(KEY, known[KEY]), known[KEY]):
+            offered.append(Option("pickup", cell, f"go to {name}, pick up {name}"))
+    for name, cell in zip(_names(BOX, known[BOX]), known[BOX]):
+        offered.append(Option("toggle", cell, f"go to {name}, toggle {name}"))
+    for name, cell in zip(_names(DOOR, known[DOOR]), known[DOOR]):
+        offered.append(Option("open", cell, f"go to {name}, open {name}"))
+    if view.carrying:
+        offered.append(Option("drop", None, f"drop {NAME.get(view.carrying, 'object')}"))
+    return offered
+
+
+def _one_hot(action: int) -> np.ndarray:
+    dist = np.zeros(N_ACTIONS, dtype=np.float32)
+    dist[action] = 1.0
+    return dist
+
+
+def _explore(view: View) -> np.ndarray:
+    action = explore_action(view)
+    if action is None:  # nothing left to see: wander
+        dist = np.zeros(N_ACTIONS, dtype=np.float32)
+        dist[:3] = 1 / 3
+        return dist
+    return _one_hot(action)
+
+
+def action_net(option: Option, obs: np.ndarray) -> np.ndarray:
+    """Option + state -> distribution over the primitive actions. Go-to skills take the
+    first step of an A* plan over (x, y, direction); interact skills fire when facing the
+    target; an unreachable target falls back to exploring."""
+    view = read_view(obs)
+    if option.kind == "explore":
+        return _explore(view)
+    if option.kind == "drop":
+        front_free = view.passable[view.front] and view.obj[view.front] != DOOR
+        return _one_hot(DROP if front_free else LEFT)
+    interact = PICKUP if option.kind == "pickup" else TOGGLE
+    step = plan_to_face(view, {option.target})
+    if step is None:
+        return _explore(view)
+    return _one_hot(interact if step == -1 else step)
+
+
+def expert(obs: np.ndarray) -> Option:
+    """The hand-written ideal teacher: get the key (from the box if need be), then open the
+    nearest door; explore while what is needed has not been seen."""
+    view, known = _known(obs)
+    offered = options(obs)
+
+    def pick(kind: str, cells: list[tuple[int, int]]) -> Option:
+        x, y = view.pos
+        cell = min(cells, key=lambda c: (abs(c[0] - x) + abs(c[1] - y), c))
+        return next(o for o in offered if o.kind == kind and o.target == cell)
+
+    if view.carrying == KEY and known[DOOR]:
+        return pick("open", known[DOOR])
+    if view.carrying == 0 and known[KEY]:
+        return pick("pickup", known[KEY])
+    if view.carrying == 0 and known[BOX]:
+        return pick("toggle", known[BOX])
+    return EXPLORE
