@@ -1,0 +1,161 @@
+"""PPO (Schulman et al. 2017) in the CleanRL manner: rollout collection, GAE, clipped
+surrogate and value losses, entropy bonus, gradient clipping, all visible top to bottom.
+
+An iteration collects steps from the vector env until ``trajectories_per_iteration``
+episodes have ended (the paper counts iterations in trajectories), then runs
+``epochs`` passes of minibatch updates over what it collected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+from ..config import TrainConfig
+from .buffer import RolloutBuffer
+from .networks import ActorCritic
+
+
+@dataclass
+class RolloutState:
+    """What carries over between rollouts: the current observations and unfinished episodes."""
+
+    obs: np.ndarray
+    ep_return: np.ndarray
+    ep_length: np.ndarray
+
+
+@dataclass
+class EpisodeStats:
+    returns: list[float] = field(default_factory=list)
+    lengths: list[int] = field(default_factory=list)
+    successes: list[bool] = field(default_factory=list)
+    steps: int = 0
+
+    def summary(self) -> dict[str, float]:
+        n = len(self.returns)
+        return {
+            "episodes": n,
+            "mean_return": float(np.mean(self.returns)) if n else math.nan,
+            "success_rate": float(np.mean(self.successes)) if n else math.nan,
+            "mean_length": float(np.mean(self.lengths)) if n else math.nan,
+        }
+
+
+class PPO:
+    def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
+        self.cfg = cfg
+        torch.manual_seed(cfg.seed)
+        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden)
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
+        self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order
+        # Every env ends an episode at least every max_episode_steps steps, so this many
+        # steps always suffice to see trajectories_per_iteration episodes end.
+        capacity = math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
+        self.buffer = RolloutBuffer(capacity, cfg.num_envs, obs_shape, n_actions)
+
+    # --- acting ---------------------------------------------------------------------
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        logits, values = self.net(torch.from_numpy(obs))
+        logp_all = torch.log_softmax(logits, dim=-1)
+        actions = torch.multinomial(logp_all.exp(), 1, generator=self.sampler).squeeze(-1)
+        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values
+
+    def collect(self, envs: gym.vector.VectorEnv, state: RolloutState) -> EpisodeStats:
+        cfg, buf = self.cfg, self.buffer
+        buf.reset()
+        stats = EpisodeStats()
+        while len(stats.returns) < cfg.trajectories_per_iteration:
+            actions, logprobs, values = self.act(state.obs)
+            next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
+            rewards = rewards.astype(np.float32)
+            ended = terminated | truncated
+            state.ep_return += rewards
+            state.ep_length += 1
+            if ended.any():
+                final_info = infos["final_info"]
+                cut = np.nonzero(truncated & ~terminated)[0]
+                if len(cut):  # bootstrap time-limit truncation from V(final obs)
+                    final_obs = np.stack([infos["final_obs"][i] for i in cut])
+                    with torch.no_grad():
+                        rewards[cut] += cfg.gamma * self.net.value(torch.from_numpy(final_obs)).numpy()
+                for i in np.nonzero(ended)[0]:
+                    stats.returns.append(float(state.ep_return[i]))
+                    stats.lengths.append(int(state.ep_length[i]))
+                    stats.successes.append(bool(final_info["success"][i]))
+                state.ep_return[ended] = 0.0
+                state.ep_length[ended] = 0
+            buf.add(state.obs, actions, logprobs, values, rewards, ended)
+            state.obs = next_obs
+        stats.steps = buf.size * cfg.num_envs
+        with torch.no_grad():
+            last_values = self.net.value(torch.from_numpy(state.obs))
+        buf.compute_returns_and_advantages(last_values, cfg.gamma, cfg.gae_lambda)
+        return stats
+
+    # --- learning -------------------------------------------------------------------
+    def update(self) -> dict[str, float]:
+        cfg, buf = self.cfg, self.buffer
+        obs, actions = buf.flat("obs"), buf.flat("actions")
+        old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
+        advantages, returns = buf.flat("advantages"), buf.flat("returns")
+        totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
+        n_updates = 0
+        for _ in range(cfg.epochs):
+            for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
+                idx = torch.from_numpy(idx)
+                logits, values = self.net(obs[idx])
+                logp_all = torch.log_softmax(logits, dim=-1)
+                logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
+                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
+                log_ratio = logp - old_logp[idx]
+                ratio = log_ratio.exp()
+
+                adv = advantages[idx]
+                if cfg.normalize_advantages and len(idx) > 1:
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+
+                if cfg.clip_value_loss:
+                    clipped = old_values[idx] + (values - old_values[idx]).clamp(-cfg.clip, cfg.clip)
+                    value_loss = 0.5 * torch.max((values - returns[idx]) ** 2, (clipped - returns[idx]) ** 2).mean()
+                else:
+                    value_loss = 0.5 * ((values - returns[idx]) ** 2).mean()
+
+                loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                self.optimizer.step()
+
+                with torch.no_grad():
+                    totals["policy_loss"] += policy_loss.item()
+                    totals["value_loss"] += value_loss.item()
+                    totals["entropy"] += entropy.item()
+                    totals["approx_kl"] += ((ratio - 1) - log_ratio).mean().item()
+                    totals["clip_fraction"] += ((ratio - 1).abs() > cfg.clip).float().mean().item()
+                n_updates += 1
+        return {k: v / max(n_updates, 1) for k, v in totals.items()}
+
+    # --- checkpoints ----------------------------------------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "sampler": self.sampler.get_state(),
+            "shuffler": self.shuffler.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.sampler.set_state(state["sampler"])
+        self.shuffler.bit_generator.state = state["shuffler"]

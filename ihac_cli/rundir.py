@@ -1,0 +1,146 @@
+"""Run directories: atomic writes, config/provenance, CSV logs and checkpoints.
+
+Layout of ``runs/<name>/``: ``config.json`` (resolved config, versions, git commit),
+``metrics.csv`` (one row per iteration), ``eval.csv`` (one row per evaluation),
+``checkpoints/latest.pt`` and ``checkpoints/best.pt``, and ``result.json`` once finished.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import platform
+import subprocess
+import tempfile
+from datetime import datetime, timezone
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .config import TrainConfig
+from .errors import UserError
+
+CONFIG, METRICS, EVAL, RESULT = "config.json", "metrics.csv", "eval.csv", "result.json"
+LATEST, BEST = "checkpoints/latest.pt", "checkpoints/best.pt"
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write to a temp file in the same folder, fsync, then rename over ``path``: a killed
+    process leaves either the old file or the new one, never half of one."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, obj: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
+
+
+def _json_default(obj: Any) -> Any:
+    if hasattr(obj, "item"):
+        return obj.item()
+    raise TypeError(f"not JSON serialisable: {type(obj)}")
+
+
+def atomic_write_csv(path: Path, rows: list[dict[str, Any]], columns: list[str]) -> None:
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _fmt(row.get(k)) for k in columns})
+    atomic_write_bytes(path, buf.getvalue().encode())
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return "" if math.isnan(value) else repr(value)
+    return "" if value is None else value
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def atomic_torch_save(path: Path, obj: Any) -> None:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in ("ihac-cli", "torch", "numpy", "gymnasium", "minigrid"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def git_commit() -> dict[str, Any]:
+    """The commit of the ihac source tree that runs, and whether it had local changes."""
+    src = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=src, capture_output=True, text=True, timeout=5)
+        if head.returncode != 0:
+            return {"commit": None, "dirty": None}
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=src,
+                               capture_output=True, text=True, timeout=5)
+        return {"commit": head.stdout.strip(), "dirty": bool(dirty.stdout.strip())}
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+
+
+def default_run_name(cfg: TrainConfig) -> str:
+    return f"{cfg.env}-{cfg.method}-seed{cfg.seed}"
+
+
+def create_run_dir(runs_dir: Path, name: str, cfg: TrainConfig) -> Path:
+    """Make a new run directory and write its config; never touches an existing one."""
+    run_dir = Path(runs_dir) / name
+    if run_dir.exists():
+        raise UserError(f"run directory {run_dir} already exists; continue it with --resume {run_dir} "
+                        "or choose another --run-name")
+    try:
+        run_dir.mkdir(parents=True)
+    except OSError as exc:
+        raise UserError(f"cannot create run directory {run_dir}: {exc.strerror}; choose a writable --runs-dir") from None
+    atomic_write_json(run_dir / CONFIG, {
+        "config": cfg.to_dict(),
+        "versions": versions(),
+        "git": git_commit(),
+        "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+    })
+    return run_dir
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The config a run directory was created with; clear errors for anything else."""
+    run_dir = Path(run_dir)
+    path = run_dir / CONFIG
+    if not run_dir.is_dir():
+        raise UserError(f"{run_dir} is not a directory; pass a run directory made by 'ihac train'")
+    if not path.exists():
+        raise UserError(f"{run_dir} is not a run directory (no {CONFIG}); pass a directory made by 'ihac train'")
+    try:
+        data = json.loads(path.read_text())
+        return TrainConfig.from_dict(data["config"]).validate()
+    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+        raise UserError(f"{path} is corrupt ({exc.__class__.__name__}); the run cannot be used") from None

@@ -1,0 +1,167 @@
+"""The training loop: rollouts, updates, evaluation, logging, checkpoints and resume.
+
+Checkpoints hold everything that determines the rest of a run (weights, optimizer, random
+generators, the pickled envs mid-episode, unfinished episode stats), so a resumed run
+produces exactly the rows the uninterrupted run would have produced.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from . import rundir
+from .algos.ppo import PPO, RolloutState
+from .config import TrainConfig
+from .envs import Task, get_task
+from .errors import UserError
+from .evaluate import policy_chooser, run_episodes
+
+METRIC_COLUMNS = [
+    "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
+    "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
+    "steps_per_second", "time_s",
+]
+EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_return", "std_return",
+                "success_rate"]
+#: Columns that depend on the machine's speed, not on the seed.
+TIMING_COLUMNS = ("steps_per_second", "time_s")
+
+
+def env_seeds(seed: int, n: int) -> list[int]:
+    """Distinct, reproducible per-env seeds (seed 0 is a seed like any other)."""
+    return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+
+
+def make_vector_env(task: Task, n: int, envs: list | None = None) -> SyncVectorEnv:
+    fns = [task.make_env] * n if envs is None else [lambda e=e: e for e in envs]
+    # SAME_STEP: an ended env is reset inside step() and its final obs is in the info, which
+    # is what bootstrapping on truncation needs.
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+@dataclass
+class Progressive:
+    iteration: int = 0
+    env_steps: int = 0
+    episodes: int = 0
+    elapsed: float = 0.0
+    best: dict[str, Any] | None = None
+    last_eval: dict[str, Any] | None = None
+
+
+def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
+    if old is None:
+        return True
+    return (new["success_rate"], new["avg_return"]) > (old["success_rate"], old["avg_return"])
+
+
+def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
+    """Run (or continue) training in ``run_dir``; returns the contents of result.json."""
+    task = get_task(cfg.env)
+    torch.set_num_threads(cfg.torch_threads)
+    run_dir = Path(run_dir)
+    probe = task.make_env()
+    obs_shape, max_steps = probe.observation_space.shape, task.max_steps
+    probe.close()
+    algo = PPO(cfg, obs_shape, task.n_actions, max_steps)
+    prog = Progressive()
+    metrics: list[dict[str, Any]] = []
+    evals: list[dict[str, Any]] = []
+
+    ckpt_path = run_dir / rundir.LATEST
+    if resume and ckpt_path.exists():
+        try:
+            ckpt = torch.load(ckpt_path, weights_only=False)
+        except Exception as exc:  # a torn file cannot happen (atomic), a foreign one can
+            raise UserError(f"checkpoint {ckpt_path} cannot be read ({exc.__class__.__name__}); "
+                            "the run cannot be resumed") from None
+        algo.load_state_dict(ckpt["algo"])
+        envs = make_vector_env(task, cfg.num_envs, ckpt["envs"])
+        state = ckpt["rollout"]
+        prog = Progressive(**ckpt["progress"])
+        # Rows written after the checkpoint are recomputed identically; drop them.
+        metrics = [r for r in rundir.read_csv(run_dir / rundir.METRICS) if int(r["iteration"]) <= prog.iteration]
+        evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= prog.iteration]
+    else:
+        envs = make_vector_env(task, cfg.num_envs)
+        obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs))
+        state = RolloutState(obs=obs, ep_return=np.zeros(cfg.num_envs, np.float32),
+                             ep_length=np.zeros(cfg.num_envs, np.int64))
+
+    def save() -> None:
+        # CSVs first, then the checkpoint: on resume, rows beyond it are simply dropped.
+        rundir.atomic_write_csv(run_dir / rundir.METRICS, metrics, METRIC_COLUMNS)
+        rundir.atomic_write_csv(run_dir / rundir.EVAL, evals, EVAL_COLUMNS)
+        rundir.atomic_torch_save(ckpt_path, {
+            "algo": algo.state_dict(), "envs": envs.envs, "rollout": state, "progress": prog.__dict__,
+        })
+
+    bar = _progress_bar(progress)
+    task_id = bar.add_task(f"{cfg.env} {cfg.method} seed {cfg.seed}", total=cfg.iterations, completed=prog.iteration,
+                           status="")
+    with bar:
+        while prog.iteration < cfg.iterations:
+            start = time.perf_counter()
+            stats = algo.collect(envs, state)
+            losses = algo.update()
+            dt = time.perf_counter() - start
+            prog.iteration += 1
+            prog.env_steps += stats.steps
+            summary = stats.summary()
+            prog.episodes += summary["episodes"]
+            prog.elapsed += dt
+            metrics.append({
+                "iteration": prog.iteration, "phase": "rl", "env_steps": prog.env_steps, "episodes": prog.episodes,
+                "iter_episodes": summary["episodes"], "mean_return": summary["mean_return"],
+                "success_rate": summary["success_rate"], "mean_length": summary["mean_length"], **losses,
+                "steps_per_second": stats.steps / dt, "time_s": prog.elapsed,
+            })
+            last = prog.iteration == cfg.iterations
+            evaluated = prog.iteration % cfg.eval_every == 0 or last
+            if evaluated:
+                ev = run_episodes(task, policy_chooser(algo.net, cfg.eval_deterministic, cfg.seed * 100_003 + prog.iteration),
+                                  cfg.eval_episodes, cfg.eval_seed)
+                prog.last_eval = {"iteration": prog.iteration, "env_steps": prog.env_steps, "episodes": prog.episodes, **ev}
+                evals.append(prog.last_eval)
+                if _better(ev, prog.best):
+                    prog.best = {"iteration": prog.iteration, "env_steps": prog.env_steps, **ev}
+                    rundir.atomic_torch_save(run_dir / rundir.BEST, {"net": algo.net.state_dict(), "iteration": prog.iteration})
+            if evaluated or prog.iteration % cfg.checkpoint_every == 0:
+                save()
+            bar.update(task_id, completed=prog.iteration, status=(
+                f"success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "
+                f"{stats.steps / dt:,.0f} steps/s"))
+    envs.close()
+
+    result = {
+        "status": "finished",
+        "env": cfg.env,
+        "method": cfg.method,
+        "seed": cfg.seed,
+        "iterations": prog.iteration,
+        "env_steps": prog.env_steps,
+        "episodes": prog.episodes,
+        "final_eval": prog.last_eval,
+        "best_eval": prog.best,
+        "train_time_s": prog.elapsed,
+        "train_steps_per_second": prog.env_steps / prog.elapsed if prog.elapsed else None,
+    }
+    rundir.atomic_write_json(run_dir / rundir.RESULT, result)
+    return result
+
+
+def _progress_bar(enabled: bool) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(), TimeRemainingColumn(),
+        console=Console(stderr=True), disable=not enabled, transient=False,
+    )
