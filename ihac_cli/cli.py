@@ -5,8 +5,9 @@ from __future__ import annotations
 import functools
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Callable
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -134,7 +135,7 @@ def eval_(
     net_state = state["net"] if "net" in state else state["algo"]["net"]
     task = get_task(cfg.env)
     probe = task.make_env()
-    net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden)
+    net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder)
     probe.close()
     net.load_state_dict(net_state)
     stats = run_episodes(task, policy_chooser(net, deterministic, cfg.seed), episodes,

@@ -52,7 +52,7 @@ class PPO:
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
         self.cfg = cfg
         torch.manual_seed(cfg.seed)
-        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden)
+        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder)
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
         self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order

@@ -6,7 +6,7 @@ import numpy as np
 from minigrid.core.constants import OBJECT_TO_IDX
 
 from ..base import Option
-from .planning import LEFT, PICKUP, TOGGLE, DROP, View, explore_action, plan_to_face, read_view
+from .planning import DROP, LEFT, PICKUP, TOGGLE, View, explore_action, plan_to_face, read_view
 from .rooms import N_ACTIONS
 
 KEY, BOX, DOOR = OBJECT_TO_IDX["key"], OBJECT_TO_IDX["box"], OBJECT_TO_IDX["door"]

@@ -1,0 +1,117 @@
+"""The CLI through typer's CliRunner, and main()'s one-line errors."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ihac_cli.cli import app, main
+
+runner = CliRunner()
+
+
+def _train(tmp_path, *extra):
+    return runner.invoke(app, ["train", "--env", "SDK", "--runs-dir", str(tmp_path), *extra])
+
+
+def test_train_writes_a_complete_run_directory(tmp_path, tiny_train_args):
+    result = _train(tmp_path, "--seed", "0", *tiny_train_args)
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    for name in ("config.json", "metrics.csv", "eval.csv", "result.json", "checkpoints/latest.pt",
+                 "checkpoints/best.pt"):
+        assert (run / name).is_file(), name
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["config"]["env"] == "SimpleDoorKey" and meta["config"]["seed"] == 0
+    assert meta["config"]["trajectories_per_iteration"] == 2  # --set reached the config
+    assert meta["config"]["learning_rate"] == 0.001  # the paper's preset
+    assert {"python", "torch", "gymnasium", "minigrid", "ihac-cli"} <= set(meta["versions"])
+    assert "commit" in meta["git"]
+    lines = (run / "metrics.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    for col in ("iteration", "env_steps", "episodes", "mean_return", "success_rate", "mean_length",
+                "policy_loss", "value_loss", "steps_per_second"):
+        assert col in header
+    assert [line.split(",")[0] for line in lines[1:]] == ["1", "2", "3"]
+    evals = (run / "eval.csv").read_text().splitlines()
+    assert evals[0].startswith("iteration,env_steps,episodes,avg_steps") and len(evals) == 3  # it 2 and last
+    res = json.loads((run / "result.json").read_text())
+    assert res["status"] == "finished" and res["iterations"] == 3 and res["final_eval"]["iteration"] == 3
+
+
+def test_eval_prints_a_table_and_json(tmp_path, tiny_train_args):
+    assert _train(tmp_path, *tiny_train_args).exit_code == 0
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    table = runner.invoke(app, ["eval", str(run), "--episodes", "3"])
+    assert table.exit_code == 0 and "success rate" in table.output
+    as_json = runner.invoke(app, ["eval", str(run), "--episodes", "3", "--json", "--checkpoint", "latest"])
+    stats = json.loads(as_json.output)
+    assert stats["episodes"] == 3 and 0 <= stats["success_rate"] <= 1 and stats["avg_steps"] > 0
+
+
+def test_expert_command_reports_success(tmp_path):
+    result = runner.invoke(app, ["expert", "--env", "KeyInBox", "--episodes", "20", "--json"])
+    assert result.exit_code == 0
+    stats = json.loads(result.output)
+    assert stats["success_rate"] >= 0.95 and stats["episodes"] == 20
+
+
+def test_unknown_env_is_a_one_line_error_with_exit_2(tmp_path):
+    result = runner.invoke(app, ["train", "--env", "NoSuchTask", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 2
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "SimpleDoorKey" in lines[0] and "Traceback" not in result.output
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--set", "nonsense=1"], "unknown config key 'nonsense'"),
+    (["--set", "learning_rate=fast"], "learning_rate expects a float"),
+    (["--set", "gamma=2"], "gamma must be in [0, 1]"),
+    (["--set", "epochs=0"], "epochs must be a positive integer"),
+    (["--set", "noequals"], "--set expects name=value"),
+    (["--method", "sac"], "unknown method 'sac'"),
+])
+def test_bad_values_are_one_line_errors(tmp_path, args, needle):
+    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path), *args])
+    assert result.exit_code == 2 and needle in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+def test_existing_run_directory_is_never_overwritten(tmp_path, tiny_train_args):
+    assert _train(tmp_path, *tiny_train_args).exit_code == 0
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+    again = _train(tmp_path, *tiny_train_args)
+    assert again.exit_code == 2 and "already exists" in again.output and "--resume" in again.output
+    assert before == {p: p.read_bytes() for p in run.rglob("*") if p.is_file()}
+
+
+def test_resume_rejects_non_run_directories_and_extra_options(tmp_path, tiny_train_args):
+    result = runner.invoke(app, ["train", "--resume", str(tmp_path)])
+    assert result.exit_code == 2 and "not a run directory" in result.output
+    assert _train(tmp_path, *tiny_train_args).exit_code == 0
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    result = runner.invoke(app, ["train", "--resume", str(run), "--seed", "0"])
+    assert result.exit_code == 2 and "drop --seed" in result.output
+    finished = runner.invoke(app, ["train", "--resume", str(run)])
+    assert finished.exit_code == 0 and "already finished" in finished.output
+
+
+def test_eval_of_a_missing_run_is_a_clear_error(tmp_path):
+    result = runner.invoke(app, ["eval", str(tmp_path / "nope")])
+    assert result.exit_code == 2 and "not a directory" in result.output
+
+
+@pytest.mark.parametrize("argv,needle", [
+    (["train", "--iterations", "0"], "--iterations"),
+    (["train", "--iterations", "many"], "--iterations"),
+    (["train", "--num-envs", "-3"], "--num-envs"),
+    (["frobnicate"], "No such command"),
+])
+def test_main_turns_usage_errors_into_one_line(capsys, argv, needle):
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0]
+    assert "Traceback" not in captured.err

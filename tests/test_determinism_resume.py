@@ -1,0 +1,69 @@
+"""Same seed and config give identical runs; a run killed with SIGKILL resumes exactly."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import torch
+from typer.testing import CliRunner
+
+from ihac_cli.cli import app
+from ihac_cli.trainer import TIMING_COLUMNS
+
+runner = CliRunner()
+ARGS = ["train", "--env", "SDK", "--seed", "3", "--num-envs", "2", "--quiet",
+        "--set", "trajectories_per_iteration=3", "--set", "eval_every=4", "--set", "eval_episodes=2",
+        "--set", "checkpoint_every=2"]
+
+
+def _rows(path):
+    with path.open() as fh:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
+
+
+def _weights(run):
+    return torch.load(run / "checkpoints/latest.pt", weights_only=False)["algo"]["net"]
+
+
+def test_same_seed_and_config_give_identical_metrics(tmp_path):
+    for name in ("a", "b"):
+        result = runner.invoke(app, [*ARGS, "--iterations", "6", "--runs-dir", str(tmp_path), "--run-name", name])
+        assert result.exit_code == 0, result.output
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _rows(a / "metrics.csv") == _rows(b / "metrics.csv")
+    assert _rows(a / "eval.csv") == _rows(b / "eval.csv")
+    wa, wb = _weights(a), _weights(b)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+    other = runner.invoke(app, [*ARGS[:4], "4", *ARGS[5:], "--iterations", "6", "--runs-dir", str(tmp_path),
+                                "--run-name", "c"])
+    assert other.exit_code == 0
+    assert _rows(tmp_path / "c" / "metrics.csv") != _rows(a / "metrics.csv")
+
+
+def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path):
+    iterations = "40"
+    proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, "--iterations", iterations,
+                             "--runs-dir", str(tmp_path), "--run-name", "killed"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run = tmp_path / "killed"
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if (run / "checkpoints/latest.pt").exists() and len((run / "metrics.csv").read_text().splitlines()) > 6:
+            break
+        time.sleep(0.02)
+    time.sleep(0.15)  # land somewhere between two checkpoints
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (run / "result.json").exists(), "run finished before it could be killed"
+    resumed = runner.invoke(app, ["train", "--resume", str(run), "--quiet"])
+    assert resumed.exit_code == 0, resumed.output
+    whole = runner.invoke(app, [*ARGS, "--iterations", iterations, "--runs-dir", str(tmp_path), "--run-name", "whole"])
+    assert whole.exit_code == 0
+    killed_rows = _rows(run / "metrics.csv")
+    assert [int(r["iteration"]) for r in killed_rows] == list(range(1, int(iterations) + 1))
+    assert killed_rows == _rows(tmp_path / "whole" / "metrics.csv")
+    assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
+    assert not list(run.rglob("*.tmp"))

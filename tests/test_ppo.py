@@ -1,0 +1,75 @@
+"""PPO's pieces: GAE on a hand-computed case, truncation bootstrapping, learning a toy task."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from ihac_cli.algos.buffer import RolloutBuffer
+from ihac_cli.algos.ppo import PPO, RolloutState
+from ihac_cli.config import TrainConfig
+
+from .toy_envs import AlwaysTruncated, ContextBandit
+
+
+def test_gae_matches_a_hand_computed_example():
+    buf = RolloutBuffer(capacity=3, num_envs=1, obs_shape=(1,), n_actions=2)
+    for r, v, e in [(1.0, 0.5, 0), (0.0, 0.4, 1), (2.0, 0.3, 0)]:
+        buf.add(np.zeros((1, 1), np.uint8), torch.zeros(1, dtype=torch.long), torch.zeros(1),
+                torch.tensor([v]), np.array([r]), np.array([e]))
+    buf.compute_returns_and_advantages(torch.tensor([0.2]), gamma=0.9, gae_lambda=0.8)
+    # t=2: 2 + .9*.2 - .3 = 1.88; t=1 ends its episode: 0 - .4; t=0: (1 + .9*.4 - .5) + .72*(-.4)
+    assert buf.advantages[:3, 0].tolist() == pytest.approx([0.572, -0.4, 1.88])
+    assert buf.returns[:3, 0].tolist() == pytest.approx([1.072, 0.0, 2.18])
+
+
+def test_minibatches_cover_every_step_once_per_epoch():
+    buf = RolloutBuffer(capacity=10, num_envs=3, obs_shape=(1,), n_actions=2)
+    buf.size = 7
+    batches = list(buf.minibatches(4, np.random.default_rng(0)))
+    assert sorted(np.concatenate(batches).tolist()) == list(range(21))
+    assert [len(b) for b in batches] == [4, 4, 4, 4, 4, 1]
+
+
+def _toy(env_cls, n, **overrides):
+    cfg = dataclasses.replace(TrainConfig(), num_envs=n, **overrides).validate()
+    envs = SyncVectorEnv([env_cls] * n, autoreset_mode=AutoresetMode.SAME_STEP)
+    obs, _ = envs.reset(seed=list(range(n)))
+    algo = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
+    state = RolloutState(obs, np.zeros(n, np.float32), np.zeros(n, np.int64))
+    return cfg, envs, algo, state
+
+
+def test_truncated_episodes_are_bootstrapped_from_the_final_observation():
+    cfg, envs, algo, state = _toy(AlwaysTruncated, 2, trajectories_per_iteration=4, gamma=0.9)
+    stats = algo.collect(envs, state)
+    buf = algo.buffer
+    assert stats.returns == [3.0] * 4 and stats.lengths == [3] * 4
+    final_obs = np.zeros((1, 2, 2, 4), np.uint8)
+    final_obs[0, 1, 1, 0] = 4  # the observation after the third step
+    v_final = algo.net.value(torch.from_numpy(final_obs)).item()
+    rewards = buf.rewards[: buf.size].numpy()
+    assert rewards[0] == pytest.approx([1.0, 1.0]) and rewards[1] == pytest.approx([1.0, 1.0])
+    assert rewards[2] == pytest.approx([1 + 0.9 * v_final] * 2, rel=1e-5)
+    assert buf.ended[: buf.size, 0].tolist() == [0, 0, 1, 0, 0, 1]
+
+
+@pytest.mark.parametrize("encoder", ["onehot"])
+def test_ppo_learns_a_contextual_bandit(encoder):
+    cfg, envs, algo, state = _toy(ContextBandit, 8, trajectories_per_iteration=64, minibatch_size=32,
+                                  entropy_coef=0.0, encoder=encoder)
+    for _ in range(40):
+        stats = algo.collect(envs, state)
+        algo.update()
+    assert np.mean(stats.successes) > 0.9
+
+
+def test_update_reports_finite_losses():
+    cfg, envs, algo, state = _toy(ContextBandit, 2, trajectories_per_iteration=16)
+    algo.collect(envs, state)
+    losses = algo.update()
+    assert set(losses) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"}
+    assert all(np.isfinite(v) for v in losses.values())
+    assert 0 < losses["entropy"] <= np.log(6) + 1e-6
