@@ -13,6 +13,7 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
+from .algos.networks import ENCODERS
 from .envs import get_task
 from .errors import UserError
 
@@ -42,7 +43,7 @@ class TrainConfig:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
-    encoder: str = "onehot"  # memory-map input to the MLPs: onehot (per channel) | scaled (ids / 10)
+    encoder: str = "ego-onehot"  # memory-map embedding: ego-onehot | onehot | scaled (algos/networks.py)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
     eval_episodes: int = 5  # held-out episodes per evaluation, seeds eval_seed + k
     eval_seed: int = 1_000_000  # far from training seeds, so evaluation layouts are held out
@@ -55,8 +56,8 @@ class TrainConfig:
         self.env = get_task(self.env).name
         if self.method not in METHODS:
             raise UserError(f"unknown method {self.method!r}; valid methods: {', '.join(METHODS)}")
-        if self.encoder not in ("onehot", "scaled"):
-            raise UserError(f"encoder must be 'onehot' or 'scaled', got {self.encoder!r}")
+        if self.encoder not in ENCODERS:
+            raise UserError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         positive = ("iterations", "num_envs", "trajectories_per_iteration", "epochs", "minibatch_size",
                     "hidden", "eval_every", "eval_episodes", "checkpoint_every", "torch_threads")
         for name in positive:

@@ -1,0 +1,152 @@
+"""Training throughput on SimpleDoorKey, measured side by side in one run:
+
+1. raw env steps/s of the same vector env with random actions (the ceiling),
+2. ihac PPO training steps/s (the real trainer: rollouts + updates, env steps / time),
+3. Stable-Baselines3 PPO training steps/s with the same hyperparameters and network.
+
+    pip install -e '.[bench]'
+    python benchmarks/throughput.py --steps 100000
+
+Goals (issue 2): ihac >= 1.0x SB3 and >= 50% of the raw env ceiling.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ihac_cli import rundir
+from ihac_cli.algos.networks import ActorCritic
+from ihac_cli.config import resolve_config
+from ihac_cli.envs import get_task
+from ihac_cli.trainer import make_vector_env, train
+
+
+def raw_env(task, num_envs: int, steps: int) -> float:
+    envs = make_vector_env(task, num_envs)
+    envs.reset(seed=list(range(num_envs)))
+    rng = np.random.default_rng(0)
+    n = 0
+    start = time.perf_counter()
+    while n < steps:
+        envs.step(rng.integers(0, task.n_actions, size=num_envs))
+        n += num_envs
+    return n / (time.perf_counter() - start)
+
+
+def ihac_ppo(cfg, steps: int) -> float:
+    # Iterations collect a variable number of steps; estimate how many reach `steps`.
+    probe = resolve_config(**{**cfg.to_dict(), "iterations": 3})
+    with tempfile.TemporaryDirectory() as tmp:
+        first = train(probe, rundir.create_run_dir(Path(tmp), "probe", probe), progress=False)
+        iterations = max(3, int(steps / (first["env_steps"] / 3)))
+        full = resolve_config(**{**cfg.to_dict(), "iterations": iterations})
+        result = train(full, rundir.create_run_dir(Path(tmp), "bench", full), progress=False)
+    return result["env_steps"] / result["train_time_s"]
+
+
+def sb3_ppo(task, cfg, steps: int, n_steps: int) -> float:
+    from gymnasium import spaces
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.common.vec_env import DummyVecEnv
+    from torch import nn
+
+    probe = task.make_env()
+    obs_shape = probe.observation_space.shape
+    probe.close()
+    ours = ActorCritic(obs_shape, task.n_actions, cfg.hidden, cfg.encoder)
+
+    class Features(BaseFeaturesExtractor):
+        """ihac's parameter-free input encoding, shared by actor and critic as in ihac."""
+
+        def __init__(self, observation_space: spaces.Box):
+            dim = ours.features(torch.zeros((1, *obs_shape), dtype=torch.uint8)).reshape(1, -1).shape[1]
+            super().__init__(observation_space, dim)
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            x = ours.features(obs.round().to(torch.uint8))
+            return x.reshape(x.shape[0], -1)
+
+    class Latent(nn.Module):
+        """ihac's actor and critic bodies (all but their output layers, which SB3 adds)."""
+
+        latent_dim_pi = latent_dim_vf = cfg.hidden
+
+        def __init__(self):
+            super().__init__()
+            self.pi, self.vf = ours.actor[:-1], ours.critic[:-1]
+
+        def _cells(self, x: torch.Tensor) -> torch.Tensor:
+            return x if cfg.encoder.endswith("scaled") else x.reshape(x.shape[0], -1, 33)
+
+        def forward(self, x):
+            return self.forward_actor(x), self.forward_critic(x)
+
+        def forward_actor(self, x):
+            return self.pi(self._cells(x))
+
+        def forward_critic(self, x):
+            return self.vf(self._cells(x))
+
+    class Policy(ActorCriticPolicy):
+        def _build_mlp_extractor(self) -> None:
+            self.mlp_extractor = Latent()
+
+    venv = DummyVecEnv([task.make_env] * cfg.num_envs)
+    model = PPO(Policy, venv, n_steps=n_steps, batch_size=cfg.minibatch_size, n_epochs=cfg.epochs,
+                learning_rate=cfg.learning_rate, gamma=cfg.gamma, gae_lambda=cfg.gae_lambda, clip_range=cfg.clip,
+                ent_coef=cfg.entropy_coef, vf_coef=cfg.value_coef, max_grad_norm=cfg.max_grad_norm,
+                normalize_advantage=cfg.normalize_advantages,
+                policy_kwargs={"features_extractor_class": Features, "normalize_images": False,
+                               "optimizer_kwargs": {"eps": cfg.adam_eps}},
+                seed=cfg.seed, device="cpu", verbose=0)
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    return model.num_timesteps / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="SimpleDoorKey")
+    parser.add_argument("--steps", type=int, default=100_000, help="env steps per measurement")
+    parser.add_argument("--num-envs", type=int, default=8)
+    parser.add_argument("--encoder", default=None, help="network input encoder (default: the config's)")
+    parser.add_argument("--sb3-n-steps", type=int, default=256, help="SB3 rollout length per env")
+    parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+
+    torch.set_num_threads(1)
+    task = get_task(args.env)
+    overrides = {"encoder": args.encoder} if args.encoder else {}
+    cfg = resolve_config(env=task.name, num_envs=args.num_envs, eval_every=10**9, eval_episodes=1,
+                         checkpoint_every=10**9, **overrides)
+    figures = {"env": task.name, "num_envs": args.num_envs, "encoder": cfg.encoder, "steps": args.steps}
+    figures["raw_env_steps_per_s"] = raw_env(task, args.num_envs, args.steps)
+    figures["ihac_ppo_steps_per_s"] = ihac_ppo(cfg, args.steps)
+    if not args.skip_sb3:
+        figures["sb3_ppo_steps_per_s"] = sb3_ppo(task, cfg, args.steps, args.sb3_n_steps)
+        figures["ihac_over_sb3"] = figures["ihac_ppo_steps_per_s"] / figures["sb3_ppo_steps_per_s"]
+    figures["ihac_over_raw_env"] = figures["ihac_ppo_steps_per_s"] / figures["raw_env_steps_per_s"]
+
+    print(f"{task.name}, {args.num_envs} envs, encoder {cfg.encoder}, {args.steps:,} steps each")
+    print(f"  raw env (random actions)  {figures['raw_env_steps_per_s']:>10,.0f} steps/s")
+    print(f"  ihac PPO training         {figures['ihac_ppo_steps_per_s']:>10,.0f} steps/s")
+    if "sb3_ppo_steps_per_s" in figures:
+        print(f"  SB3 PPO training          {figures['sb3_ppo_steps_per_s']:>10,.0f} steps/s")
+        print(f"  ihac / SB3                {figures['ihac_over_sb3']:>10.2f}x   (goal >= 1.0)")
+    print(f"  ihac / raw env            {figures['ihac_over_raw_env']:>10.2f}x   (goal >= 0.5)")
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=2))
+
+
+if __name__ == "__main__":
+    main()
