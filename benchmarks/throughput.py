@@ -68,12 +68,14 @@ def sb3_ppo(task, cfg, steps: int, n_steps: int) -> float:
         """ihac's parameter-free input encoding, shared by actor and critic as in ihac."""
 
         def __init__(self, observation_space: spaces.Box):
-            dim = ours.features(torch.zeros((1, *obs_shape), dtype=torch.uint8)).reshape(1, -1).shape[1]
-            super().__init__(observation_space, dim)
+            super().__init__(observation_space, ours.actor[0].in_features)
+            # SB3 takes a (W, H, 4) uint8 box for an image and hands it over channel-first.
+            self.channel_first = observation_space.shape != obs_shape
 
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
-            x = ours.features(obs.round().to(torch.uint8))
-            return x.reshape(x.shape[0], -1)
+            if self.channel_first:
+                obs = obs.permute(0, 2, 3, 1)
+            return ours.features(obs.round().to(torch.uint8))
 
     class Latent(nn.Module):
         """ihac's actor and critic bodies (all but their output layers, which SB3 adds)."""
@@ -84,17 +86,14 @@ def sb3_ppo(task, cfg, steps: int, n_steps: int) -> float:
             super().__init__()
             self.pi, self.vf = ours.actor[:-1], ours.critic[:-1]
 
-        def _cells(self, x: torch.Tensor) -> torch.Tensor:
-            return x if cfg.encoder.endswith("scaled") else x.reshape(x.shape[0], -1, 33)
-
         def forward(self, x):
             return self.forward_actor(x), self.forward_critic(x)
 
         def forward_actor(self, x):
-            return self.pi(self._cells(x))
+            return self.pi(x)
 
         def forward_critic(self, x):
-            return self.vf(self._cells(x))
+            return self.vf(x)
 
     class Policy(ActorCriticPolicy):
         def _build_mlp_extractor(self) -> None:

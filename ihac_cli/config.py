@@ -43,7 +43,7 @@ class TrainConfig:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
-    encoder: str = "ego-onehot"  # memory-map embedding: ego-onehot | onehot | scaled (algos/networks.py)
+    encoder: str = "ego"  # memory-map input to the MLPs: ego (agent-centred) | flat (algos/networks.py)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
     eval_episodes: int = 5  # held-out episodes per evaluation, seeds eval_seed + k
     eval_seed: int = 1_000_000  # far from training seeds, so evaluation layouts are held out

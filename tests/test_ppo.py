@@ -17,7 +17,7 @@ from .toy_envs import AlwaysTruncated, ContextBandit
 def test_gae_matches_a_hand_computed_example():
     buf = RolloutBuffer(capacity=3, num_envs=1, obs_shape=(1,), n_actions=2)
     for r, v, e in [(1.0, 0.5, 0), (0.0, 0.4, 1), (2.0, 0.3, 0)]:
-        buf.add(np.zeros((1, 1), np.uint8), torch.zeros(1, dtype=torch.long), torch.zeros(1),
+        buf.add(torch.zeros((1, 1), dtype=torch.uint8), torch.zeros(1, dtype=torch.long), torch.zeros(1),
                 torch.tensor([v]), np.array([r]), np.array([e]))
     buf.compute_returns_and_advantages(torch.tensor([0.2]), gamma=0.9, gae_lambda=0.8)
     # t=2: 2 + .9*.2 - .3 = 1.88; t=1 ends its episode: 0 - .4; t=0: (1 + .9*.4 - .5) + .72*(-.4)
@@ -34,10 +34,10 @@ def test_minibatches_cover_every_step_once_per_epoch():
 
 
 def _toy(env_cls, n, **overrides):
-    cfg = dataclasses.replace(TrainConfig(), num_envs=n, **overrides).validate()
+    cfg = dataclasses.replace(TrainConfig(), num_envs=n, **{"encoder": "flat", **overrides}).validate()
     envs = SyncVectorEnv([env_cls] * n, autoreset_mode=AutoresetMode.SAME_STEP)
     obs, _ = envs.reset(seed=list(range(n)))
-    algo = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
+    algo = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)  # toy maps have no agent cell: flat input
     state = RolloutState(obs, np.zeros(n, np.float32), np.zeros(n, np.int64))
     return cfg, envs, algo, state
 
@@ -56,10 +56,9 @@ def test_truncated_episodes_are_bootstrapped_from_the_final_observation():
     assert buf.ended[: buf.size, 0].tolist() == [0, 0, 1, 0, 0, 1]
 
 
-@pytest.mark.parametrize("encoder", ["onehot"])
-def test_ppo_learns_a_contextual_bandit(encoder):
+def test_ppo_learns_a_contextual_bandit():
     cfg, envs, algo, state = _toy(ContextBandit, 8, trajectories_per_iteration=64, minibatch_size=32,
-                                  entropy_coef=0.0, encoder=encoder)
+                                  entropy_coef=0.0, encoder="flat")
     for _ in range(40):
         stats = algo.collect(envs, state)
         algo.update()

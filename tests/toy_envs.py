@@ -6,19 +6,21 @@ from gymnasium import spaces
 
 
 class ContextBandit(gym.Env):
-    """One-step episodes: cell (0, 0) shows 1 or 2; action 0 is right for 1, action 1 for 2."""
+    """One-step episodes: a mark in cell (0, 0) or in cell (1, 1); action 0 is right for the
+    first, action 1 for the second."""
 
     observation_space = spaces.Box(0, 255, shape=(2, 2, 4), dtype=np.uint8)
     action_space = spaces.Discrete(6)
 
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
+        self.context = int(self.np_random.integers(2))
         self.obs = np.zeros((2, 2, 4), np.uint8)
-        self.obs[0, 0, 0] = 1 + self.np_random.integers(2)
+        self.obs[self.context, self.context, 0] = 10
         return self.obs.copy(), {}
 
     def step(self, action):
-        correct = int(action) == self.obs[0, 0, 0] - 1
+        correct = int(action) == self.context
         return self.obs.copy(), float(correct), True, False, {"success": bool(correct)}
 
 

@@ -31,12 +31,12 @@ class RolloutBuffer:
     def reset(self) -> None:
         self.size = 0
 
-    def add(self, obs: np.ndarray, actions: torch.Tensor, logprobs: torch.Tensor, values: torch.Tensor,
+    def add(self, obs: torch.Tensor, actions: torch.Tensor, logprobs: torch.Tensor, values: torch.Tensor,
             rewards: np.ndarray, ended: np.ndarray) -> None:
         if self.size >= self.capacity:
             raise RuntimeError("rollout buffer is full")
         t = self.size
-        self.obs[t] = torch.from_numpy(obs)
+        self.obs[t] = obs
         self.actions[t] = actions
         self.logprobs[t] = logprobs
         self.values[t] = values

@@ -1,18 +1,20 @@
 """The paper's MiniGrid networks: separate 2-layer MLP actor and critic (64 hidden, ReLU)
 over an input embedding of the memory map.
 
-Encoders (``TrainConfig.encoder``), all deterministic functions of the full memory map:
+Encoders (``TrainConfig.encoder``), both parameter-free functions of the full memory map:
 
-- ``ego-onehot`` (default): the map re-centred on the agent and turned to its heading
-  ((2W-1) x (2H-1) cells, nothing dropped), each cell's channels one-hot and embedded by a
-  small table shared by all cells. "Key just ahead" is then the same input wherever the
-  agent stands, which is what lets a 64-unit MLP learn from sparse rewards; on absolute
-  coordinates it has to learn every position separately.
-- ``onehot``: the same cell embedding on the map as it is.
-- ``ego-scaled`` / ``scaled``: raw ids / 10 straight into the MLP (cheapest).
+- ``ego`` (default): the map re-centred on the agent and turned to its heading
+  ((2W-1) x (2H-1) cells, nothing dropped), ids / 10. "Key just ahead" is then the same
+  input wherever the agent stands. On SimpleDoorKey with entropy 0.01 this encoder took
+  PPO to 0.9 eval success in ~0.5M env steps, where ``flat`` showed no progress after
+  1.5M (benchmarks/learning.py reproduces the figures).
+- ``flat``: the map in absolute coordinates, ids / 10; the MLP must learn every position
+  separately.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 import torch
@@ -20,11 +22,9 @@ import torch.nn.functional as F
 from torch import nn
 
 AGENT = 10
-OBS_SCALE = 1.0 / 10.0
-# Categories per channel: object id (agent = 10), colour (carried object's id at the agent
-# cell), state (carried colour at the agent cell), direction + 1 (0 off the agent cell).
-ONEHOT_SIZES = (11, 11, 6, 5)
-ENCODERS = ("ego-onehot", "onehot", "ego-scaled", "scaled")
+OBS_SCALE = 1.0 / 10.0  # memory-map ids are small integers (agent = 10)
+ENCODERS = ("ego", "flat")
+DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))  # MiniGrid: east, south, west, north
 
 
 def _layer(inp: int, out: int, std: float) -> nn.Linear:
@@ -34,9 +34,7 @@ def _layer(inp: int, out: int, std: float) -> nn.Linear:
     return layer
 
 
-DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))  # MiniGrid: east, south, west, north
-
-
+@functools.lru_cache(maxsize=8)
 def _ego_offsets(w: int) -> torch.Tensor:
     """(4, 2w-1, 2w-1, 2) world offsets, per heading, of every egocentric cell (u, v):
     u counts cells to the agent's right, -v cells ahead of it."""
@@ -53,73 +51,58 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
     """(B, W, W, C) memory maps -> (B, 2W-1, 2W-1, C): shifted so the agent sits at the
     centre (W-1, W-1) and turned so the cell it faces is always (W-1, W-2) and the cell
     to its right (W, W-1). Nothing is dropped; cells beyond the map read as unseen (0)."""
-    b, w, h, _ = obs.shape
+    b, w, h, c = obs.shape
     if w != h:
         raise ValueError("egocentric encoding needs a square map")
-    flat = (obs[..., 0] == AGENT).reshape(b, -1).float().argmax(-1)
-    ax, ay = flat // h, flat % h
-    rows = torch.arange(b)
-    direction = obs[rows, ax, ay, 3].long() - 1
-    offsets = _ego_offsets(w)[direction]  # (B, 2w-1, 2w-1, 2)
-    padded = F.pad(obs, (0, 0, h - 1, h - 1, w - 1, w - 1))
-    xs = offsets[..., 0] + (ax + w - 1)[:, None, None]
-    ys = offsets[..., 1] + (ay + h - 1)[:, None, None]
-    return padded[rows[:, None, None], xs, ys]
+    agent = (obs[..., 0] == AGENT).reshape(b, -1).to(torch.uint8).argmax(-1)
+    direction = obs.reshape(b, -1, c)[torch.arange(b), agent, 3].long() - 1
+    # One gather from the padded map: flat index of (agent + offset), shifted by the padding.
+    p = 3 * w - 2
+    ax, ay = agent // h + (w - 1), agent % h + (h - 1)
+    index = _ego_flat_offsets(w)[direction] + (ax * p + ay)[:, None]  # (B, (2w-1)^2)
+    padded = F.pad(obs, (0, 0, h - 1, h - 1, w - 1, w - 1)).reshape(b, p * p, c)
+    out = padded.gather(1, index[:, :, None].expand(-1, -1, c))
+    return out.reshape(b, 2 * w - 1, 2 * h - 1, c)
 
 
-def one_hot_cells(ids: torch.Tensor) -> torch.Tensor:
-    """(B, ..., 4) integer map -> (B, cells, 33): every channel one-hot, channels side by side."""
-    ids = ids.reshape(ids.shape[0], -1, ids.shape[-1]).long()
-    offsets = torch.tensor(np.cumsum((0,) + ONEHOT_SIZES[:-1]))
-    hot = torch.zeros((*ids.shape[:-1], sum(ONEHOT_SIZES)))
-    return hot.scatter_(-1, ids + offsets, 1.0)
-
-
-class CellEmbedding(nn.Module):
-    """A learned table shared by all cells (a 1x1 convolution over the one-hot map),
-    flattened: (B, cells, 33) -> (B, cells * dim)."""
-
-    def __init__(self, dim: int):
-        super().__init__()
-        self.table = nn.Parameter(torch.randn(sum(ONEHOT_SIZES), dim))
-
-    def forward(self, hot: torch.Tensor) -> torch.Tensor:
-        b, cells, k = hot.shape
-        return (hot.reshape(b * cells, k) @ self.table).reshape(b, -1)
+@functools.lru_cache(maxsize=8)
+def _ego_flat_offsets(w: int) -> torch.Tensor:
+    """(4, (2w-1)^2) offsets of the egocentric cells in the flattened padded map."""
+    off = _ego_offsets(w)
+    return (off[..., 0] * (3 * w - 2) + off[..., 1]).reshape(4, -1)
 
 
 class ActorCritic(nn.Module):
     """Actor: embedding -> 64 -> ReLU -> action logits. Critic: embedding -> 64 -> ReLU -> V(s)."""
 
-    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, hidden: int = 64, encoder: str = "ego-onehot",
-                 embed_dim: int = 8):
+    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, hidden: int = 64, encoder: str = "ego"):
         super().__init__()
         if encoder not in ENCODERS:
             raise ValueError(f"unknown encoder {encoder!r}")
         self.encoder = encoder
         w, h, c = obs_shape
-        cells = (2 * w - 1) * (2 * h - 1) if encoder.startswith("ego") else w * h
+        inputs = ((2 * w - 1) * (2 * h - 1) if encoder == "ego" else w * h) * c
+        self.actor = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, n_actions, 0.01))
+        self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, 1, 1.0))
 
-        def head(out: int, std: float) -> nn.Sequential:
-            if encoder.endswith("scaled"):
-                return nn.Sequential(_layer(cells * c, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, out, std))
-            return nn.Sequential(CellEmbedding(embed_dim), _layer(cells * embed_dim, hidden, np.sqrt(2)), nn.ReLU(),
-                                 _layer(hidden, out, std))
+    def encoded_shape(self, obs_shape: tuple[int, ...]) -> tuple[int, ...]:
+        w, h, c = obs_shape
+        return (2 * w - 1, 2 * h - 1, c) if self.encoder == "ego" else tuple(obs_shape)
 
-        self.actor = head(n_actions, 0.01)
-        self.critic = head(1, 1.0)
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        """uint8 memory maps -> uint8 network input (the rollout buffer stores this, so
+        updates do not redo the egocentric transform every epoch)."""
+        return egocentric(obs) if self.encoder == "ego" else obs
+
+    def forward_encoded(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        x = enc.reshape(enc.shape[0], -1).float() * OBS_SCALE
+        return self.actor(x), self.critic(x).squeeze(-1)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
-        if self.encoder.startswith("ego"):
-            obs = egocentric(obs)
-        if self.encoder.endswith("scaled"):
-            return obs.reshape(obs.shape[0], -1).float() * OBS_SCALE
-        # The one-hot has no parameters: computed once, shared by actor and critic.
-        return one_hot_cells(obs)
+        return self.encode(obs).reshape(obs.shape[0], -1).float() * OBS_SCALE
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        x = self.features(obs)
-        return self.actor(x), self.critic(x).squeeze(-1)
+        return self.forward_encoded(self.encode(obs))
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.critic(self.features(obs)).squeeze(-1)

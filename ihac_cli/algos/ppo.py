@@ -53,28 +53,31 @@ class PPO:
         self.cfg = cfg
         torch.manual_seed(cfg.seed)
         self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder)
-        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps)
+        # fused: one kernel for all parameters, several times faster than the per-tensor loop on CPU.
+        self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
         self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
         capacity = math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
-        self.buffer = RolloutBuffer(capacity, cfg.num_envs, obs_shape, n_actions)
+        self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(obs_shape), n_actions)
 
     # --- acting ---------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        logits, values = self.net(torch.from_numpy(obs))
+    def act(self, obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sample actions for a batch of observations: (actions, log-probs, values, encoded obs)."""
+        enc = self.net.encode(torch.from_numpy(obs))
+        logits, values = self.net.forward_encoded(enc)
         logp_all = torch.log_softmax(logits, dim=-1)
         actions = torch.multinomial(logp_all.exp(), 1, generator=self.sampler).squeeze(-1)
-        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values
+        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values, enc
 
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState) -> EpisodeStats:
         cfg, buf = self.cfg, self.buffer
         buf.reset()
         stats = EpisodeStats()
         while len(stats.returns) < cfg.trajectories_per_iteration:
-            actions, logprobs, values = self.act(state.obs)
+            actions, logprobs, values, enc = self.act(state.obs)
             next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)
             ended = terminated | truncated
@@ -93,7 +96,7 @@ class PPO:
                     stats.successes.append(bool(final_info["success"][i]))
                 state.ep_return[ended] = 0.0
                 state.ep_length[ended] = 0
-            buf.add(state.obs, actions, logprobs, values, rewards, ended)
+            buf.add(enc, actions, logprobs, values, rewards, ended)
             state.obs = next_obs
         stats.steps = buf.size * cfg.num_envs
         with torch.no_grad():
@@ -112,7 +115,7 @@ class PPO:
         for _ in range(cfg.epochs):
             for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
                 idx = torch.from_numpy(idx)
-                logits, values = self.net(obs[idx])
+                logits, values = self.net.forward_encoded(obs[idx])
                 logp_all = torch.log_softmax(logits, dim=-1)
                 logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
                 entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
@@ -133,7 +136,7 @@ class PPO:
                 loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm)
+                nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm, foreach=True)
                 self.optimizer.step()
 
                 with torch.no_grad():

@@ -1,0 +1,49 @@
+"""The memory-map encoders and the actor-critic network."""
+
+import numpy as np
+import pytest
+import torch
+
+from ihac_cli.algos.networks import ActorCritic, egocentric
+from ihac_cli.envs import get_task
+
+DIRS = [(1, 0), (0, 1), (-1, 0), (0, -1)]
+
+
+@pytest.mark.parametrize("heading", range(4))
+def test_egocentric_view_puts_front_and_right_cells_in_fixed_places(heading):
+    w = 7
+    obs = torch.zeros(1, w, w, 4, dtype=torch.uint8)
+    ax, ay = 2, 4
+    fx, fy = DIRS[heading]
+    obs[0, ax, ay, 0], obs[0, ax, ay, 3] = 10, heading + 1
+    obs[0, ax + fx, ay + fy, 0] = 5  # key just ahead
+    obs[0, ax - fy, ay + fx, 0] = 7  # box to the right
+    ego = egocentric(obs)[0, :, :, 0]
+    c = w - 1
+    assert ego.shape == (2 * w - 1, 2 * w - 1)
+    assert ego[c, c] == 10 and ego[c, c - 1] == 5 and ego[c + 1, c] == 7
+
+
+def test_egocentric_view_drops_nothing_of_a_real_observation():
+    env = get_task("SDK").make_env()
+    obs, _ = env.reset(seed=0)
+    for _ in range(6):
+        obs, *_ = env.step(2)
+    ego = egocentric(torch.from_numpy(obs[None]))[0].reshape(-1, 4).numpy()
+    flat = obs.reshape(-1, 4)
+    assert sorted(map(tuple, ego[ego.any(1)])) == sorted(map(tuple, flat[flat.any(1)]))
+
+
+@pytest.mark.parametrize("encoder", ["ego", "flat"])
+def test_actor_critic_shapes_and_paper_architecture(encoder):
+    net = ActorCritic((10, 10, 4), 6, 64, encoder)
+    obs = torch.zeros(3, 10, 10, 4, dtype=torch.uint8)
+    obs[:, 2, 2, 0], obs[:, 2, 2, 3] = 10, 1
+    logits, value = net(obs)
+    assert logits.shape == (3, 6) and value.shape == (3,)
+    for body in (net.actor, net.critic):  # 2-layer MLP, 64 hidden, ReLU
+        linears = [m for m in body if isinstance(m, torch.nn.Linear)]
+        assert len(linears) == 2 and linears[0].out_features == 64
+        assert any(isinstance(m, torch.nn.ReLU) for m in body)
+    assert np.isclose(torch.softmax(logits, -1).sum(-1).detach().numpy(), 1).all()
