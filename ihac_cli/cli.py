@@ -159,6 +159,115 @@ def expert(
     _print_eval(f"{task.name}: expert options through the ActionNet", {"episodes": episodes, **stats}, as_json)
 
 
+# --- the LLM teacher -------------------------------------------------------------------
+llm_app = typer.Typer(help="Ask the LLM teacher, inspect its cache, measure it against the expert.",
+                      no_args_is_help=True)
+app.add_typer(llm_app, name="llm")
+
+LLMBackend = Annotated[str, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
+LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice.")]
+LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
+                                             help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
+LLMBaseURL = Annotated[str | None, typer.Option("--llm-base-url", envvar="IHAC_LLM_BASE_URL",
+                                               help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1.")]
+LLMKey = Annotated[str | None, typer.Option("--llm-api-key", envvar="OPENAI_API_KEY", show_default=False,
+                                           help="API key (never written to disk or logs).")]
+LLMSamples = Annotated[int, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPLES", min=1, help="K answers in sample mode.")]
+LLMTemp = Annotated[float, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature.")]
+LLMCache = Annotated[Path | None, typer.Option("--llm-cache", envvar="IHAC_LLM_CACHE", help="Prompt cache directory [default: user cache dir].")]
+NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or write the disk cache.")]
+
+
+def _gateway(llm: str, mode: str, model: str | None, base_url: str | None, api_key: str | None, samples: int,
+             temperature: float, cache: Path | None, no_cache: bool):
+    from .llm.cache import default_cache_dir
+    from .llm.gateway import Gateway, LLMSettings, make_backend
+
+    settings = LLMSettings(backend=llm, mode=mode, model=model, base_url=base_url, samples=samples,
+                           temperature=temperature,
+                           cache_dir=None if no_cache else str(cache or default_cache_dir())).validate()
+    return Gateway(settings, backend=make_backend(settings, api_key=api_key), cache_required=cache is not None)
+
+
+@llm_app.command("ask")
+@user_errors
+def llm_ask(
+    env: Annotated[str, typer.Option("--env", "-e", help="Task name or abbreviation.")] = "SimpleDoorKey",
+    obs: Annotated[str, typer.Option("--obs", help="A Trans text, e.g. 'Agent sees <box>, holds <nothing>.'")] = "Agent sees nothing, holds nothing.",
+    option: Annotated[list[str] | None, typer.Option("--option", help="Offer these options instead (repeatable).")] = None,
+    llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
+    llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Print the teacher's distribution over the options offered for a state description."""
+    task = get_task(env)
+    if llm == "oracle":
+        raise UserError("the oracle needs a real state, not a text; use 'ihac llm agree --llm oracle'")
+    text = obs.replace("<", "").replace(">", "").strip()
+    labels = list(option) if option else task.text_options(text)
+    gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
+                  no_llm_cache)
+    dist = gw.option_distribution(task, text, labels)
+    totals = gw.ledger.totals()
+    if as_json:
+        typer.echo(json.dumps({"task": task.name, "observation": text, "teacher": gw.name, "mode": llm_mode,
+                               "distribution": dict(zip(labels, map(float, dist))), "ledger": totals}))
+        return
+    table = Table(title=f"{task.name}: {text}  ({gw.name}, {llm_mode})")
+    table.add_column("option")
+    table.add_column("probability", justify="right")
+    for label, p in sorted(zip(labels, dist), key=lambda x: -x[1]):
+        table.add_row(label, f"{p:.3f}")
+    out.print(table)
+    out.print(f"requests {totals['requests']}, cache hits {totals['cache_hits']}, tokens billed "
+              f"{totals['billed_tokens']}, requested {totals['requested_tokens']}, parse failures {totals['parse_failures']}")
+
+
+@llm_app.command("stats")
+@user_errors
+def llm_stats(llm_cache: LLMCache = None) -> None:
+    """Print the prompt cache's location, entries and size."""
+    from .llm.cache import PromptCache, default_cache_dir
+
+    cache = PromptCache(llm_cache or default_cache_dir(), required=llm_cache is not None)
+    stats = cache.stats()
+    cache.close()
+    size = "n/a" if stats["bytes"] is None else f"{stats['bytes'] / 1024:.1f} KiB"
+    out.print(f"cache {stats['directory']}: {stats['entries']} entries, {size}")
+
+
+@llm_app.command("agree")
+@user_errors
+def llm_agree(
+    env: Annotated[str, typer.Option("--env", "-e", help="Task name or abbreviation.")] = "SimpleDoorKey",
+    episodes: Annotated[int, Positive(help="Expert-driven episodes.")] = 50,
+    seed: Annotated[int, typer.Option(min=0, help="First episode seed.")] = 0,
+    llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
+    llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+) -> None:
+    """Agreement of the teacher's top option with the expert's, and its success driving the ActionNet."""
+    from .llm.agreement import agreement
+
+    task = get_task(env)
+    gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
+                  no_llm_cache)
+    stats = agreement(gw, task, episodes, seed)
+    if as_json:
+        typer.echo(json.dumps(stats))
+        return
+    led = stats["ledger"]
+    out.print(f"{task.name}, teacher {stats['teacher']} ({stats['mode']}), {episodes} expert-driven episodes:")
+    out.print(f"  agreement with the expert: {stats['agreement_distinct']:.3f} over {stats['distinct_prompts']} "
+              f"distinct prompts, {stats['agreement_steps']:.3f} over all steps")
+    out.print(f"  teacher driving the ActionNet: success {stats['teacher_success_rate']:.3f}, "
+              f"avg steps {stats['teacher_avg_steps']:.1f}")
+    out.print(f"  requests {led['requests']}, cache hits {led['cache_hits']}, tokens billed {led['billed_tokens']}, "
+              f"requested {led['requested_tokens']}, parse failures {led['parse_failures']}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Console entry point: click's usage errors become one line too."""
     try:

@@ -49,6 +49,7 @@ for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
             options=skills.options,
             action_net=skills.action_net,
             expert=skills.expert,
+            text_options=skills.text_options,
             action_names=ACTION_NAMES,
             max_steps=_max_steps,
             aliases=_aliases,

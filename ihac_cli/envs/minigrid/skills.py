@@ -58,6 +58,24 @@ def options(obs: np.ndarray) -> list[Option]:
     return offered
 
 
+def text_options(text: str) -> list[str]:
+    """Option labels for a Trans text such as ``Agent sees key, door, holds nothing.``
+    (angle brackets as in ``<key>`` are allowed), in the order ``options`` offers them."""
+    clean = text.replace("<", "").replace(">", "").strip().rstrip(".")
+    seen_part, _, holds = clean.partition("holds")
+    seen = [s.strip() for s in seen_part.replace("Agent sees", "").split(",") if s.strip()]
+    holds = holds.strip(" ,") or "nothing"
+    names = {kind: [s for s in seen if s.split()[0] == kind] for kind in ("key", "box", "door")}
+    offered = ["explore"]
+    if holds == "nothing":
+        offered += [f"go to {n}, pick up {n}" for n in names["key"]]
+    offered += [f"go to {n}, toggle {n}" for n in names["box"]]
+    offered += [f"go to {n}, open {n}" for n in names["door"]]
+    if holds != "nothing":
+        offered.append(f"drop {holds}")
+    return offered
+
+
 def _one_hot(action: int) -> np.ndarray:
     dist = np.zeros(N_ACTIONS, dtype=np.float32)
     dist[action] = 1.0

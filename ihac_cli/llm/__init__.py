@@ -1,0 +1,1 @@
+"""The LLM gateway: prompt templates, answer parsing, backends, the prompt cache, the ledger."""

@@ -1,0 +1,58 @@
+"""How well a teacher backend agrees with the expert, and how it does driving the ActionNet."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..envs import Task
+from ..evaluate import run_episodes
+from .gateway import Gateway
+
+
+def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray) -> tuple[list, np.ndarray]:
+    offered = task.options(obs)
+    labels = [o.label for o in offered]
+    return offered, gateway.option_distribution(task, task.trans(obs), labels, obs=obs)
+
+
+def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0) -> dict[str, Any]:
+    """Drive ``episodes`` episodes with the expert; ask the teacher on every state and
+    compare its top option with the expert's (per distinct prompt and per step). Then
+    play the same seeds with the teacher's top option driving the ActionNet."""
+    env = task.make_env()
+    distinct: dict[tuple, bool] = {}
+    steps = agree_steps = 0
+    for k in range(episodes):
+        obs, _ = env.reset(seed=seed + k)
+        done = False
+        while not done:
+            offered, dist = teacher_distribution(gateway, task, obs)
+            expert = task.expert(obs)
+            same = offered[int(np.argmax(dist))] == expert
+            distinct[(task.trans(obs), tuple(o.label for o in offered))] = same
+            steps += 1
+            agree_steps += same
+            action = int(np.argmax(task.action_net(expert, obs)))
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+    env.close()
+
+    def teacher_acts(obs: np.ndarray) -> int:
+        offered, dist = teacher_distribution(gateway, task, obs)
+        return int(np.argmax(task.action_net(offered[int(np.argmax(dist))], obs)))
+
+    driven = run_episodes(task, teacher_acts, episodes, seed)
+    return {
+        "task": task.name,
+        "teacher": gateway.name,
+        "mode": gateway.settings.mode,
+        "episodes": episodes,
+        "distinct_prompts": len(distinct),
+        "agreement_distinct": float(np.mean(list(distinct.values()))) if distinct else float("nan"),
+        "agreement_steps": agree_steps / steps if steps else float("nan"),
+        "teacher_success_rate": driven["success_rate"],
+        "teacher_avg_steps": driven["avg_steps"],
+        "ledger": gateway.ledger.totals(),
+    }

@@ -1,0 +1,171 @@
+"""The gateway: P_LLM(option | Trans(s)) over the options offered in a state.
+
+Modes (DESIGN §2): ``score`` (log-likelihood of each option after the prompt, softmax;
+deterministic, one cacheable request per option), ``sample`` (K sampled answers parsed to
+options, frequencies) and ``choice`` (one greedy answer, one-hot). An unparseable answer
+is a counted parse failure and spreads its weight uniformly. Every answer goes through
+the prompt cache and is counted in the ledger; a hit is free.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..envs import Task
+from ..errors import UserError
+from .backends import Usage
+from .cache import PromptCache, cache_key, default_cache_dir
+from .ledger import Ledger
+from .parse import parse_answer
+from .prompts import load_template
+
+BACKENDS = ("local", "openai", "oracle")
+MODES = ("score", "sample", "choice")
+
+
+@dataclass
+class LLMSettings:
+    """How the teacher is asked. The API key is never part of these (nor of any file)."""
+
+    backend: str = "local"
+    mode: str = "score"
+    model: str | None = None  # local: HF dir or .gguf (default: embedded SmolLM2); openai: served name
+    base_url: str | None = None
+    samples: int = 5  # K for mode=sample (the paper's LLM4Teach queries 5 times per step)
+    temperature: float = 1.0  # for mode=sample; choice is greedy
+    max_tokens: int = 24
+    length_normalise: bool = True  # score: mean instead of sum of the option's token log-probs
+    seed: int = 0
+    cache_dir: str | None = field(default_factory=lambda: str(default_cache_dir()))  # None: no disk cache
+    timeout: float = 30.0
+    max_retries: int = 4
+
+    def validate(self) -> LLMSettings:
+        if self.backend not in BACKENDS:
+            raise UserError(f"unknown LLM backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
+        if self.mode not in MODES:
+            raise UserError(f"unknown LLM mode {self.mode!r}; valid: {', '.join(MODES)}")
+        if self.samples < 1 or self.max_tokens < 1:
+            raise UserError("--llm-samples and --llm-max-tokens must be positive")
+        if not self.temperature >= 0:
+            raise UserError(f"--llm-temperature must be >= 0, got {self.temperature}")
+        return self
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def make_backend(settings: LLMSettings, api_key: str | None = None) -> Any:
+    if settings.backend == "local":
+        from .local import LocalBackend
+
+        return LocalBackend(settings.model)
+    if settings.backend == "openai":
+        from .openai_backend import OpenAIBackend
+
+        return OpenAIBackend(settings.base_url or "", settings.model or "",
+                             api_key=api_key or os.environ.get("OPENAI_API_KEY"), timeout=settings.timeout,
+                             max_retries=settings.max_retries)
+    return None  # oracle: the task's expert, no model at all
+
+
+class Gateway:
+    def __init__(self, settings: LLMSettings, backend: Any = None, cache: PromptCache | None = None,
+                 ledger: Ledger | None = None, cache_required: bool = False):
+        self.settings = settings.validate()
+        self.backend = backend if backend is not None else make_backend(settings)
+        self.cache = cache if cache is not None else PromptCache(
+            Path(settings.cache_dir) if settings.cache_dir else None, required=cache_required)
+        self.ledger = ledger or Ledger()
+        # First-level memo: (task, state text, options) -> (distribution, usages, failures), so
+        # a state seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
+        self._memo: dict[tuple, tuple[np.ndarray, list[Usage], int]] = {}
+
+    @property
+    def name(self) -> str:
+        return "oracle" if self.backend is None else f"{self.backend.kind}:{self.backend.model}"
+
+    def option_distribution(self, task: Task, state_text: str, options: list[str],
+                            obs: np.ndarray | None = None) -> np.ndarray:
+        """Probabilities over ``options`` (labels as offered in the prompt)."""
+        if self.backend is None:
+            return self._oracle(task, options, obs)
+        memo_key = (task.name, state_text, tuple(options))
+        hit = self._memo.get(memo_key)
+        if hit is not None:
+            dist, usages, failures = hit
+            for usage in usages:
+                self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens,
+                                   completion_tokens=usage.completion_tokens)
+            self.ledger.current.parse_failures += failures
+            return dist.copy()
+        template = load_template(task.name)
+        prefix, suffix = template.prefix, template.suffix(state_text, options)
+        s = self.settings
+        usages: list[Usage] = []
+        failures = 0
+        if s.mode == "score":
+            scores, usage = self._ask("score", prefix, suffix, options, {}, 0)
+            usages.append(usage)
+            values = [(sum(x) / len(x) if s.length_normalise else sum(x)) if x else -math.inf for x in scores]
+            dist = _softmax(np.array(values, dtype=np.float64))
+        else:
+            k = s.samples if s.mode == "sample" else 1
+            temperature = s.temperature if s.mode == "sample" else 0.0
+            counts = np.zeros(len(options))
+            for i in range(k):
+                params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
+                text, usage = self._ask("generate", prefix, suffix, options, params, i)
+                usages.append(usage)
+                choice = parse_answer(text, options)
+                if choice is None:
+                    failures += 1
+                    counts += 1.0 / len(options)
+                else:
+                    counts[choice] += 1.0
+            dist = counts / counts.sum()
+        self.ledger.current.parse_failures += failures
+        self._memo[memo_key] = (dist, usages, failures)
+        return dist.copy()
+
+    def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict, index: int) -> tuple[Any, Usage]:
+        s = self.settings
+        key = cache_key(backend=self.backend.kind, model=self.backend.model, prompt=prefix + suffix, options=options,
+                        mode=kind, params=params, sample=index)
+        cached = self.cache.get(key)
+        if cached is not None:
+            usage = Usage(**cached["usage"])
+            self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
+            return cached["value"], usage
+        start = time.perf_counter()
+        if kind == "score":
+            value, usage = self.backend.score(prefix, suffix, options)
+        else:
+            value, usage = self.backend.generate(prefix, suffix, temperature=params["temperature"],
+                                                 max_tokens=params["max_tokens"], seed=s.seed * 1_000_003 + index)
+        seconds = time.perf_counter() - start
+        self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
+                           seconds=seconds)
+        self.cache.set(key, {"value": value, "usage": asdict(usage)})
+        return value, usage
+
+    def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
+        if obs is None:
+            raise ValueError("the oracle backend needs the observation")
+        best = task.expert(obs).label
+        dist = np.zeros(len(options))
+        dist[options.index(best)] = 1.0
+        return dist
+
+
+def _softmax(x: np.ndarray) -> np.ndarray:
+    x = x - np.max(x)
+    e = np.exp(x)
+    return e / e.sum()

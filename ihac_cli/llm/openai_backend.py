@@ -1,0 +1,116 @@
+"""The ``openai`` backend: any OpenAI-compatible server (vLLM, llama.cpp server, Ollama,
+OpenAI, ``transformers serve``) over httpx.
+
+``sample``/``choice`` use chat completions; ``score`` uses the completions endpoint with
+``echo`` + ``logprobs`` (vLLM and llama.cpp support it; a server that does not gets a clear
+error). Only transient failures are retried (timeouts, connection errors, 408, 409, 429,
+5xx), with capped, jittered exponential backoff that honours ``Retry-After``. The API key
+is sent as a header and never written anywhere.
+"""
+
+from __future__ import annotations
+
+import random
+import time
+from typing import Any
+
+import httpx
+
+from ..errors import UserError
+from .backends import Usage
+
+TRANSIENT_STATUS = {408, 409, 429}
+
+
+class LLMServerError(UserError):
+    """The server could not be used; the message says why and what to check."""
+
+
+class OpenAIBackend:
+    kind = "openai"
+
+    def __init__(self, base_url: str, model: str, api_key: str | None = None, timeout: float = 30.0,
+                 max_retries: int = 4, backoff: float = 0.5, max_backoff: float = 8.0):
+        if not base_url:
+            raise UserError("the openai backend needs --llm-base-url (or IHAC_LLM_BASE_URL), e.g. http://127.0.0.1:8000/v1")
+        if not model:
+            raise UserError("the openai backend needs --llm-model (or IHAC_LLM_MODEL): the model name the server serves")
+        self.base_url = base_url.rstrip("/")
+        self.model = model
+        self.max_retries, self.backoff, self.max_backoff = max_retries, backoff, max_backoff
+        headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
+        self.client = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+        self.retries = 0  # transient failures retried so far (for tests and logs)
+
+    def _post(self, path: str, payload: dict[str, Any]) -> dict[str, Any]:
+        last = ""
+        for attempt in range(self.max_retries + 1):
+            wait = None
+            try:
+                response = self.client.post(path, json=payload)
+            except (httpx.TimeoutException, httpx.TransportError) as exc:
+                last = f"{exc.__class__.__name__}"
+            else:
+                if response.status_code < 300:
+                    try:
+                        return response.json()
+                    except ValueError:
+                        raise LLMServerError(f"LLM server at {self.base_url} sent a non-JSON answer to {path}") from None
+                if response.status_code in TRANSIENT_STATUS or response.status_code >= 500:
+                    last = f"HTTP {response.status_code}"
+                    wait = _retry_after(response)
+                else:
+                    detail = response.text[:200].replace("\n", " ")
+                    raise LLMServerError(f"LLM server at {self.base_url} refused {path}: HTTP {response.status_code} {detail}")
+            if attempt == self.max_retries:
+                break
+            self.retries += 1
+            delay = min(self.max_backoff, self.backoff * 2**attempt) * random.uniform(0.5, 1.0)
+            time.sleep(min(self.max_backoff, wait) if wait is not None else delay)
+        raise LLMServerError(f"LLM server at {self.base_url} failed {self.max_retries + 1} times ({last}); "
+                             "check that it is running and --llm-base-url is right")
+
+    def generate(self, prefix: str, suffix: str, *, temperature: float, max_tokens: int, seed: int) -> tuple[str, Usage]:
+        data = self._post("/chat/completions", {
+            "model": self.model, "messages": [{"role": "user", "content": prefix + suffix}],
+            "temperature": temperature, "max_tokens": max_tokens, "seed": seed, "n": 1,
+        })
+        try:
+            text = data["choices"][0]["message"]["content"] or ""
+        except (KeyError, IndexError, TypeError):
+            raise LLMServerError(f"LLM server at {self.base_url} sent a chat completion without choices") from None
+        return text, _usage(data)
+
+    def score(self, prefix: str, suffix: str, continuations: list[str]) -> tuple[list[list[float]], Usage]:
+        prompt = prefix + suffix + "\nAnswer :"
+        data = self._post("/completions", {
+            "model": self.model, "prompt": [f"{prompt} {c}" for c in continuations], "echo": True,
+            "logprobs": 1, "max_tokens": 1, "temperature": 0,
+        })
+        try:
+            choices = sorted(data["choices"], key=lambda c: c.get("index", 0))
+            scores = []
+            for choice in choices[: len(continuations)]:
+                lp = choice["logprobs"]
+                start = len(prompt)
+                # Keep the echoed tokens of the continuation; drop the one generated token.
+                echoed = [(o, p) for o, p in zip(lp["text_offset"], lp["token_logprobs"]) if o >= start and p is not None]
+                scores.append([p for o, p in echoed[: max(1, len(echoed) - 1)]])
+        except (KeyError, TypeError, IndexError):
+            raise LLMServerError(f"LLM server at {self.base_url} does not return echoed logprobs, so it cannot "
+                                 "score options; use --llm-mode sample or choice") from None
+        return scores, _usage(data)
+
+
+def _usage(data: dict[str, Any]) -> Usage:
+    usage = data.get("usage") or {}
+    return Usage(prompt_tokens=int(usage.get("prompt_tokens") or 0),
+                 completion_tokens=int(usage.get("completion_tokens") or 0))
+
+
+def _retry_after(response: httpx.Response) -> float | None:
+    value = response.headers.get("retry-after")
+    try:
+        return max(0.0, float(value)) if value is not None else None
+    except ValueError:
+        return None
