@@ -83,23 +83,29 @@ class OpenAIBackend:
 
     def score(self, prefix: str, suffix: str, continuations: list[str]) -> tuple[list[list[float]], Usage]:
         prompt = prefix + suffix + "\nAnswer :"
-        data = self._post("/completions", {
-            "model": self.model, "prompt": [f"{prompt} {c}" for c in continuations], "echo": True,
-            "logprobs": 1, "max_tokens": 1, "temperature": 0,
-        })
-        try:
-            choices = sorted(data["choices"], key=lambda c: c.get("index", 0))
-            scores = []
-            for choice in choices[: len(continuations)]:
-                lp = choice["logprobs"]
-                start = len(prompt)
-                # Keep the echoed tokens of the continuation; drop the one generated token.
-                echoed = [(o, p) for o, p in zip(lp["text_offset"], lp["token_logprobs"]) if o >= start and p is not None]
-                scores.append([p for o, p in echoed[: max(1, len(echoed) - 1)]])
-        except (KeyError, TypeError, IndexError):
-            raise LLMServerError(f"LLM server at {self.base_url} does not return echoed logprobs, so it cannot "
-                                 "score options; use --llm-mode sample or choice") from None
-        return scores, _usage(data)
+        scores, prompt_tokens = [], 0
+        for text in continuations:
+            try:
+                data = self._post("/completions", {
+                    "model": self.model, "prompt": f"{prompt} {text}", "echo": True, "logprobs": 1,
+                    "max_tokens": 1, "temperature": 0,
+                })
+            except LLMServerError as exc:
+                if "refused" not in str(exc):
+                    raise
+                raise LLMServerError(f"{exc}; this server cannot score options (completions with echo + "
+                                     "logprobs), use --llm-mode sample or choice") from None
+            try:
+                lp = data["choices"][0]["logprobs"]
+                pairs = [(o, p) for o, p in zip(lp["text_offset"], lp["token_logprobs"]) if p is not None]
+            except (KeyError, TypeError, IndexError):
+                raise LLMServerError(f"LLM server at {self.base_url} does not return echoed logprobs, so it cannot "
+                                     "score options; use --llm-mode sample or choice") from None
+            # The continuation's echoed tokens, without the one token generated after it.
+            echoed = [p for o, p in pairs if o >= len(prompt)]
+            scores.append(echoed[:-1] if len(echoed) > 1 else echoed)
+            prompt_tokens += _usage(data).prompt_tokens
+        return scores, Usage(prompt_tokens=prompt_tokens)
 
 
 def _usage(data: dict[str, Any]) -> Usage:

@@ -1,0 +1,142 @@
+"""Gateway modes, the prompt cache and the ledger, with a scripted backend (fault-free
+logic only; the real backends have their own tests)."""
+
+import numpy as np
+import pytest
+
+from ihac_cli.envs import get_task
+from ihac_cli.errors import UserError
+from ihac_cli.llm.backends import Usage
+from ihac_cli.llm.cache import PromptCache, cache_key
+from ihac_cli.llm.gateway import Gateway, LLMSettings
+
+TASK = get_task("SDK")
+OPTIONS = ["explore", "go to key, pick up key"]
+
+
+class Scripted:
+    """Answers from a list, counts calls; stands in for a model in these logic tests."""
+
+    kind, model = "scripted", "script-1"
+
+    def __init__(self, answers=(), scores=None):
+        self.answers, self.scores, self.calls = list(answers), scores, 0
+
+    def generate(self, prefix, suffix, *, temperature, max_tokens, seed):
+        self.calls += 1
+        return self.answers[(self.calls - 1) % len(self.answers)], Usage(100, 5)
+
+    def score(self, prefix, suffix, continuations):
+        self.calls += 1
+        return self.scores, Usage(200 * len(continuations))
+
+
+def _gateway(tmp_path, mode, backend, **kw):
+    settings = LLMSettings(backend="local", mode=mode, cache_dir=str(tmp_path / "cache"), **kw)
+    return Gateway(settings, backend=backend)
+
+
+def test_sample_mode_gives_frequencies_and_counts_parse_failures(tmp_path):
+    backend = Scripted(["Answer: go to key, pick up key", "Answer : explore", "no idea", "Go to key, pick up key."])
+    gw = _gateway(tmp_path, "sample", backend, samples=4)
+    dist = gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS)
+    assert dist == pytest.approx([1.5 / 4, 2.5 / 4])  # the failure spreads uniformly
+    totals = gw.ledger.totals()
+    assert totals["requests"] == 4 and totals["parse_failures"] == 1
+    assert totals["prompt_tokens"] == 400 and totals["completion_tokens"] == 20
+
+
+def test_choice_mode_is_one_hot_and_uniform_on_failure(tmp_path):
+    gw = _gateway(tmp_path, "choice", Scripted(["Answer : explore"]))
+    assert gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS).tolist() == [1.0, 0.0]
+    gw = _gateway(tmp_path / "b", "choice", Scripted(["hmm"]))
+    assert gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS).tolist() == [0.5, 0.5]
+    assert gw.ledger.totals()["parse_failures"] == 1
+
+
+@pytest.mark.parametrize("normalise,expected", [(True, [-1.0, -0.5]), (False, [-1.0, -2.0])])
+def test_score_mode_softmax_with_optional_length_normalisation(tmp_path, normalise, expected):
+    gw = _gateway(tmp_path, "score", Scripted(scores=[[-1.0], [-0.5, -1.0, -0.5, 0.0]]), length_normalise=normalise)
+    dist = gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS)
+    e = np.exp(expected)
+    assert dist == pytest.approx(e / e.sum())
+
+
+def test_a_cache_hit_is_free_and_recorded_in_a_new_process(tmp_path):
+    first = _gateway(tmp_path, "sample", Scripted(["explore"]), samples=3)
+    first.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    first.cache.close()
+    backend = Scripted(["explore"])
+    second = _gateway(tmp_path, "sample", backend, samples=3)  # fresh memory, same disk cache
+    second.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    second.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])  # memory layer
+    totals = second.ledger.totals()
+    assert backend.calls == 0 and totals["requests"] == 0 and totals["billed_tokens"] == 0
+    assert totals["cache_hits"] == 6 and totals["requested_tokens"] == 6 * 105
+
+
+def test_cache_key_is_sorted_json_and_holds_no_secret():
+    a = cache_key(model="m", prompt="p", backend="openai")
+    assert a == cache_key(backend="openai", prompt="p", model="m")
+    assert a != cache_key(backend="openai", prompt="p2", model="m")
+
+
+def test_server_address_and_api_key_do_not_enter_the_cache(tmp_path):
+    one = Scripted(["explore"])
+    one.base_url, one.api_key = "http://127.0.0.1:1/v1", "sk-secret-one"
+    gw = _gateway(tmp_path, "choice", one)
+    gw.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    gw.cache.close()
+    two = Scripted(["explore"])
+    two.base_url, two.api_key = "http://127.0.0.2:2/v1", "sk-secret-two"
+    _gateway(tmp_path, "choice", two).option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    assert two.calls == 0  # same model and prompt: served from the cache
+    stored = b"".join(p.read_bytes() for p in (tmp_path / "cache").rglob("*") if p.is_file())
+    assert b"sk-secret" not in stored and b"127.0.0" not in stored
+
+
+def test_ledger_rows_per_iteration(tmp_path):
+    gw = _gateway(tmp_path, "choice", Scripted(["explore"]))
+    gw.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    row1 = gw.ledger.close_iteration()
+    gw.option_distribution(TASK, "Agent sees nothing, holds nothing.", ["explore"])
+    row2 = gw.ledger.close_iteration()
+    assert (row1["requests"], row1["cache_hits"], row1["billed_tokens"]) == (1, 0, 105)
+    assert (row2["requests"], row2["cache_hits"], row2["billed_tokens"], row2["requested_tokens"]) == (0, 1, 0, 105)
+    assert gw.ledger.totals()["requests"] == 1
+
+
+def test_oracle_is_the_expert_and_bills_nothing(tmp_path):
+    gw = Gateway(LLMSettings(backend="oracle", cache_dir=None))
+    env = TASK.make_env()
+    obs, _ = env.reset(seed=0)
+    labels = [o.label for o in TASK.options(obs)]
+    dist = gw.option_distribution(TASK, TASK.trans(obs), labels, obs=obs)
+    assert labels[int(np.argmax(dist))] == TASK.expert(obs).label and dist.sum() == 1
+    assert gw.name == "oracle" and gw.ledger.totals()["requested_tokens"] == 0
+
+
+def test_corrupt_cache_warns_and_continues_or_errors_when_insisted(tmp_path, capsys):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "cache.db").write_bytes(b"this is not a sqlite database" * 100)
+    cache = PromptCache(bad)
+    assert cache.disk is None and "warning: LLM cache" in capsys.readouterr().err
+    cache.set("k", 1)
+    assert cache.get("k") == 1  # memory layer still works
+    with pytest.raises(UserError, match="--no-llm-cache"):
+        PromptCache(bad, required=True)
+
+
+def test_unwritable_cache_directory_warns(tmp_path, capsys):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    cache = PromptCache(blocker / "sub")
+    assert cache.disk is None and "warning" in capsys.readouterr().err
+
+
+def test_bad_settings_are_clear_errors():
+    with pytest.raises(UserError, match="unknown LLM backend"):
+        LLMSettings(backend="gpt").validate()
+    with pytest.raises(UserError, match="unknown LLM mode"):
+        LLMSettings(mode="vote").validate()

@@ -1,0 +1,164 @@
+"""The openai backend against a real OpenAI-compatible server (``transformers serve`` on
+127.0.0.1 with the embedded GGUF), and fault injection with a loopback server of our own."""
+
+import json
+import os
+import shutil
+import socket
+import subprocess
+import threading
+import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+
+import httpx
+import pytest
+
+from ihac_cli.envs import get_task
+from ihac_cli.llm.gateway import Gateway, LLMSettings
+from ihac_cli.llm.local import embedded_model_path
+from ihac_cli.llm.openai_backend import LLMServerError, OpenAIBackend
+
+TASK = get_task("KIB")
+OPTIONS = ["explore", "go to box, toggle box"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def served():
+    """(base_url, model) of a transformers serve process pinned to the embedded GGUF."""
+    exe = shutil.which("transformers")
+    assert exe, "transformers serve is part of the test extra: pip install -e '.[test]'"
+    path = embedded_model_path()
+    model = f"{path.parent}:{path.name}"
+    port = _free_port()
+    proc = subprocess.Popen([exe, "serve", "--host", "127.0.0.1", "--port", str(port), "--device", "cpu", model],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "HF_HUB_OFFLINE": "1"})
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.time() + 240
+        while True:
+            try:
+                if httpx.get(f"{base}/health", timeout=1).status_code == 200:
+                    break
+            except httpx.TransportError:
+                pass
+            assert proc.poll() is None, "transformers serve exited"
+            assert time.time() < deadline, "transformers serve did not come up"
+            time.sleep(0.5)
+        yield f"{base}/v1", model
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+
+
+@pytest.mark.parametrize("mode", ["sample", "choice"])
+def test_real_server_gives_distributions_usage_and_cache_hits(served, tmp_path, mode):
+    base_url, model = served
+    settings = LLMSettings(backend="openai", mode=mode, model=model, base_url=base_url, samples=2, max_tokens=12,
+                           cache_dir=str(tmp_path))
+    gw = Gateway(settings)
+    dist = gw.option_distribution(TASK, "Agent sees box, holds nothing.", OPTIONS)
+    assert dist.shape == (2,) and dist.sum() == pytest.approx(1)
+    first = gw.ledger.close_iteration()
+    assert first["requests"] == (2 if mode == "sample" else 1)
+    assert first["prompt_tokens"] > 100 and first["completion_tokens"] > 0  # from the server's usage
+    fresh = Gateway(settings)  # a new process would see the same disk cache
+    again = fresh.option_distribution(TASK, "Agent sees box, holds nothing.", OPTIONS)
+    assert again.tolist() == dist.tolist()
+    second = fresh.ledger.totals()
+    assert second["requests"] == 0 and second["billed_tokens"] == 0 and second["cache_hits"] == first["requests"]
+    assert second["requested_tokens"] == first["requested_tokens"]
+
+
+def test_real_server_without_echo_logprobs_cannot_score(served, tmp_path):
+    base_url, model = served
+    gw = Gateway(LLMSettings(backend="openai", mode="score", model=model, base_url=base_url, cache_dir=None))
+    with pytest.raises(LLMServerError, match="cannot score options"):
+        gw.option_distribution(TASK, "Agent sees box, holds nothing.", OPTIONS)
+
+
+# --- fault injection ------------------------------------------------------------------
+CHAT_OK = {"choices": [{"index": 0, "message": {"role": "assistant", "content": "Answer : explore"}}],
+           "usage": {"prompt_tokens": 50, "completion_tokens": 3}}
+
+
+@pytest.fixture
+def faulty():
+    """A loopback server answering each POST with the next scripted behaviour."""
+    script: list[str] = []
+    seen: list[str] = []
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+        def do_POST(self):
+            self.rfile.read(int(self.headers.get("content-length", 0)))
+            seen.append(self.headers.get("authorization", ""))
+            what = script.pop(0) if script else "ok"
+            if what == "hang":
+                time.sleep(1.0)
+                return
+            if what == "close":
+                self.connection.shutdown(socket.SHUT_RDWR)
+                return
+            code = {"ok": 200, "429": 429, "500": 500, "503": 503, "400": 400}[what]
+            body = json.dumps(CHAT_OK if code == 200 else {"error": what}).encode()
+            self.send_response(code)
+            if code == 429:
+                self.send_header("Retry-After", "0")
+            self.send_header("content-type", "application/json")
+            self.send_header("content-length", str(len(body)))
+            self.end_headers()
+            self.wfile.write(body)
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    thread = threading.Thread(target=server.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/v1", script, seen
+    server.shutdown()
+
+
+def _backend(url, **kw):
+    return OpenAIBackend(url, "m", api_key="sk-test", timeout=0.3, backoff=0.01, max_backoff=0.05, **kw)
+
+
+def test_transient_failures_are_retried_until_an_answer(faulty):
+    url, script, seen = faulty
+    script += ["429", "500", "close", "hang", "503", "ok"]
+    backend = _backend(url, max_retries=6)
+    text, usage = backend.generate("p", "s", temperature=0, max_tokens=5, seed=0)
+    assert text == "Answer : explore" and usage.prompt_tokens == 50
+    assert backend.retries == 5 and seen[-1] == "Bearer sk-test"
+
+
+def test_persistent_failure_ends_in_one_clear_error(faulty):
+    url, script, _ = faulty
+    script += ["500"] * 10
+    backend = _backend(url, max_retries=2)
+    with pytest.raises(LLMServerError) as info:
+        backend.generate("p", "s", temperature=0, max_tokens=5, seed=0)
+    msg = str(info.value)
+    assert "failed 3 times (HTTP 500)" in msg and "--llm-base-url" in msg and "\n" not in msg
+    assert "sk-test" not in msg
+
+
+def test_client_errors_are_not_retried(faulty):
+    url, script, _ = faulty
+    script += ["400"]
+    backend = _backend(url, max_retries=5)
+    with pytest.raises(LLMServerError, match="HTTP 400"):
+        backend.generate("p", "s", temperature=0, max_tokens=5, seed=0)
+    assert backend.retries == 0
+
+
+def test_unreachable_server_is_a_clear_error():
+    backend = _backend(f"http://127.0.0.1:{_free_port()}/v1", max_retries=1)
+    with pytest.raises(LLMServerError, match="check that it is running"):
+        backend.generate("p", "s", temperature=0, max_tokens=5, seed=0)

@@ -1,0 +1,67 @@
+"""Answer parsing, prompt templates and the Trans-text options."""
+
+import numpy as np
+import pytest
+
+from ihac_cli.envs import all_tasks, get_task
+from ihac_cli.errors import UserError
+from ihac_cli.llm.parse import parse_answer
+from ihac_cli.llm.prompts import load_template
+
+OPTIONS = ["explore", "go to key, pick up key", "go to door 1, open door 1", "go to door 2, open door 2"]
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("Answer: Go to key, pick up key.", 1),
+    ("Answer : (Your Choice) explore", 0),
+    ("The key is visible. Answer : go to the key, pick up the key", 1),
+    ("answer:GO TO DOOR 2, OPEN DOOR 2!!", 3),
+    ("I would explore first, but Answer : go to door 1, open door 1.", 2),
+    ("Go to key.", 1),  # an answer inside exactly one option
+    ("explore", 0),
+    ("Answer : (Your Choice)", None),
+    ("I do not know.", None),
+    ("", None),
+])
+def test_parse_answer(text, expected):
+    assert parse_answer(text, OPTIONS) == expected
+
+
+def test_longest_named_option_wins_over_one_mentioned_in_passing():
+    assert parse_answer("Rather than explore, go to key, pick up key", OPTIONS) == 1
+
+
+@pytest.mark.parametrize("task", all_tasks(), ids=lambda t: t.name)
+def test_every_task_has_a_prompt_after_the_paper(task):
+    template = load_template(task.name)
+    prompt = template.render("Agent sees key, holds nothing.", ["explore", "go to key, pick up key"])
+    assert prompt.startswith("Problem title : ") and "Description : In a locked 2D grid room" in prompt
+    assert "Example:" in prompt and "Answer : (Your Choice)" in prompt
+    assert prompt.endswith('Observation : Agent sees key, holds nothing. Choose an option from '
+                           '["explore", "go to key, pick up key"].')
+    other = template.render("Agent sees door, holds key.", ["explore"])
+    assert other.startswith(template.prefix) and prompt.startswith(template.prefix)
+
+
+def test_a_missing_or_broken_template_is_a_clear_error(tmp_path):
+    with pytest.raises(UserError, match="no prompt template"):
+        load_template("SimpleDoorKey", tmp_path)
+    (tmp_path / "SimpleDoorKey.toml").write_text("title = [unclosed")
+    with pytest.raises(UserError, match="malformed"):
+        load_template("SimpleDoorKey", tmp_path)
+
+
+@pytest.mark.parametrize("task", all_tasks(), ids=lambda t: t.name)
+def test_text_options_match_the_options_of_real_states(task):
+    env = task.make_env()
+    for seed in range(5):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(60):
+            assert task.text_options(task.trans(obs)) == [o.label for o in task.options(obs)]
+            obs, _, term, trunc, _ = env.step(int(np.argmax(task.action_net(task.expert(obs), obs))))
+            if term or trunc:
+                break
+
+
+def test_text_options_accept_angle_brackets():
+    assert get_task("KIB").text_options("Agent sees <box>, holds <nothing>.") == ["explore", "go to box, toggle box"]
