@@ -9,8 +9,10 @@ state-specific suffix and the options.
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
 import inspect
+import io
 import os
 import threading
 from functools import lru_cache
@@ -56,8 +58,10 @@ def _load(path: str) -> tuple[Any, Any]:
     kwargs = {"gguf_file": p.name} if p.suffix == ".gguf" else {}
     where = str(p.parent if p.suffix == ".gguf" else p)
     try:
-        tokenizer = AutoTokenizer.from_pretrained(where, **kwargs)
-        model = AutoModelForCausalLM.from_pretrained(where, dtype=torch.float32, **kwargs)
+        # The GGUF loader draws its own progress bars; a CLI run should not show them.
+        with contextlib.redirect_stderr(io.StringIO()):
+            tokenizer = AutoTokenizer.from_pretrained(where, **kwargs)
+            model = AutoModelForCausalLM.from_pretrained(where, dtype=torch.float32, **kwargs)
     except (OSError, ValueError) as exc:
         raise UserError(f"cannot load a causal LM from {path}: {str(exc).splitlines()[0]}") from None
     model.eval()
