@@ -52,6 +52,20 @@ RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="IHAC_RUNS_DIR", hel
 Positive = functools.partial(typer.Option, min=1)
 
 
+LLMBackend = Annotated[str, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
+LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice.")]
+LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
+                                             help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
+LLMBaseURL = Annotated[str | None, typer.Option("--llm-base-url", envvar="IHAC_LLM_BASE_URL",
+                                               help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1.")]
+LLMKey = Annotated[str | None, typer.Option("--llm-api-key", envvar="OPENAI_API_KEY", show_default=False,
+                                           help="API key (never written to disk or logs).")]
+LLMSamples = Annotated[int, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPLES", min=1, help="K answers in sample mode.")]
+LLMTemp = Annotated[float, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature.")]
+LLMCache = Annotated[Path | None, typer.Option("--llm-cache", envvar="IHAC_LLM_CACHE", help="Prompt cache directory [default: user cache dir].")]
+NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or write the disk cache.")]
+
+
 @app.command()
 @user_errors
 def train(
@@ -65,13 +79,24 @@ def train(
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override any config field: --set learning_rate=3e-4 (repeatable).")] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the interrupted run in this directory.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    variant: Annotated[str | None, typer.Option(help="Ablation variant of ihac: Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV.")] = None,
+    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle [default: local].")] = None,
+    llm_mode: Annotated[str | None, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice [default: the method's].")] = None,
+    llm_model: LLMModel = None,
+    llm_base_url: LLMBaseURL = None,
+    llm_samples: Annotated[int | None, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPLES", min=1, help="K answers in sample mode [default: 5].")] = None,
+    llm_temperature: Annotated[float | None, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature [default: 1.0].")] = None,
+    llm_cache: LLMCache = None,
+    no_llm_cache: NoLLMCache = False,
 ) -> None:
     """Train an agent; writes config.json, metrics.csv, eval.csv, checkpoints and result.json."""
     from .trainer import train as run_training
 
     if resume is not None:
         named = {"env": env, "method": method, "seed": seed, "iterations": iterations, "num_envs": num_envs,
-                 "run_name": run_name, "set": set_}
+                 "run_name": run_name, "set": set_, "variant": variant, "llm": llm, "llm_mode": llm_mode,
+                 "llm_model": llm_model, "llm_base_url": llm_base_url, "llm_samples": llm_samples,
+                 "llm_temperature": llm_temperature, "llm_cache": llm_cache, "no_llm_cache": no_llm_cache or None}
         given = [k for k, v in named.items() if v not in (None, [])]
         if given:
             raise UserError(f"--resume continues a run with its stored config; drop {', '.join('--' + g.replace('_', '-') for g in given)}")
@@ -82,7 +107,13 @@ def train(
         run_dir = resume
     else:
         overrides = parse_overrides(set_ or [])
-        cfg = resolve_config(env=env, method=method, seed=seed, iterations=iterations, num_envs=num_envs, **overrides)
+        if variant and method is None:
+            method = "ihac"
+        llm_fields = {"variant": variant, "llm_backend": llm, "llm_mode": llm_mode, "llm_model": llm_model,
+                      "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
+                      "llm_cache": "" if no_llm_cache else (str(llm_cache) if llm_cache else None)}
+        cfg = resolve_config(env=env, method=method, seed=seed, iterations=iterations, num_envs=num_envs,
+                             **{k: v for k, v in llm_fields.items() if v is not None}, **overrides)
         run_dir = rundir.create_run_dir(runs_dir, run_name or rundir.default_run_name(cfg), cfg)
     err.print(f"run directory: {run_dir}")
     result = run_training(cfg, run_dir, resume=resume is not None, progress=not quiet)
@@ -164,18 +195,6 @@ llm_app = typer.Typer(help="Ask the LLM teacher, inspect its cache, measure it a
                       no_args_is_help=True)
 app.add_typer(llm_app, name="llm")
 
-LLMBackend = Annotated[str, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
-LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice.")]
-LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
-                                             help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
-LLMBaseURL = Annotated[str | None, typer.Option("--llm-base-url", envvar="IHAC_LLM_BASE_URL",
-                                               help="OpenAI-compatible server, e.g. http://127.0.0.1:8000/v1.")]
-LLMKey = Annotated[str | None, typer.Option("--llm-api-key", envvar="OPENAI_API_KEY", show_default=False,
-                                           help="API key (never written to disk or logs).")]
-LLMSamples = Annotated[int, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPLES", min=1, help="K answers in sample mode.")]
-LLMTemp = Annotated[float, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature.")]
-LLMCache = Annotated[Path | None, typer.Option("--llm-cache", envvar="IHAC_LLM_CACHE", help="Prompt cache directory [default: user cache dir].")]
-NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or write the disk cache.")]
 
 
 def _gateway(llm: str, mode: str, model: str | None, base_url: str | None, api_key: str | None, samples: int,

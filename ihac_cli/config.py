@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import math
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from importlib import resources
@@ -17,7 +18,38 @@ from .algos.networks import ENCODERS
 from .envs import get_task
 from .errors import UserError
 
-METHODS = ("ppo",)
+METHODS = ("ppo", "ihac", "llm4teach", "llmxhrl")
+VARIANTS = ("Base", "NP", "NP+NS", "NP+NS+IL", "NP+NS+IL+TV")
+
+
+@dataclass(frozen=True)
+class Switches:
+    """How a method uses π_LLM (DESIGN §2); methods and ablation variants are sets of these."""
+
+    llm: bool  # queries the teacher at all
+    prompt: str  # ihac (title, description, examples) | baseline (observation + options only)
+    sampling: str  # none (student acts) | fixed (mixture with lambda_fixed) | annealed
+    il: str  # off | policy (eq. 1 policy term only) | policy+value (eq. 1): phase I
+    distill: bool  # LLM4Teach's ks * CE(π_LLM, π_θ) term in the PPO loss
+    critic: str  # v (state value) | q (Q over actions; V = Σ π Q in PPO)
+
+
+METHOD_SWITCHES = {
+    "ppo": Switches(llm=False, prompt="ihac", sampling="none", il="off", distill=False, critic="v"),
+    "ihac": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
+    "llm4teach": Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v"),
+    "llmxhrl": Switches(llm=True, prompt="baseline", sampling="fixed", il="off", distill=False, critic="v"),
+}
+# Paper §4.5 (KeyInBox ablation): Base = LLM×HRL; NP adds IHAC's prompt; NP+NS anneals the
+# sampling for the whole run (no IL phase); NP+NS+IL adds phase I with the policy term only
+# (critic untouched); NP+NS+IL+TV is IHAC.
+VARIANT_SWITCHES = {
+    "Base": METHOD_SWITCHES["llmxhrl"],
+    "NP": dataclasses.replace(METHOD_SWITCHES["llmxhrl"], prompt="ihac"),
+    "NP+NS": dataclasses.replace(METHOD_SWITCHES["llmxhrl"], prompt="ihac", sampling="annealed"),
+    "NP+NS+IL": dataclasses.replace(METHOD_SWITCHES["ihac"], il="policy"),
+    "NP+NS+IL+TV": METHOD_SWITCHES["ihac"],
+}
 
 
 @dataclass
@@ -50,12 +82,68 @@ class TrainConfig:
     eval_deterministic: bool = False  # argmax actions instead of sampling in evaluation
     checkpoint_every: int = 10  # iterations between checkpoints (resume granularity)
     torch_threads: int = 1  # small MLPs run fastest single-threaded
+    # --- LLM-guided methods (DESIGN §2; paper Table 3 for MiniGrid) ---------------------
+    variant: str = ""  # ablation variant of ihac: Base | NP | NP+NS | NP+NS+IL | NP+NS+IL+TV
+    pretrain_fraction: float = 0.10  # p: share of the iterations in phase I (IL)
+    lambda_init: float = 1.0  # λ_0 of the annealed mixture (1-λ)π_θ + λπ_LLM
+    lambda_decay: float = 0.99  # λ is multiplied by this ...
+    lambda_interval: int = 10  # ... every this many iterations
+    lambda_fixed: float = 0.5  # λ of LLM×HRL's fixed mixture sampling
+    alpha: float = 0.25  # eq. 1: weight of the value (TD) term; the policy KL term gets 1 - α
+    kl_target_coef: float = 0.5  # eq. 1: coefficient of KL(π̄(s') || π_LLM(s')) in the Q target
+    q_max: float = 2.0  # eq. 1: Q values and targets clipped to [-q_max, q_max]
+    il_max_grad_norm: float = 0.5  # gradient clip in phase I
+    ks_init: float = 10.0  # LLM4Teach distillation weight, decreasing linearly ...
+    ks_step: float = 0.005  # ... by this much per iteration ...
+    ks_min: float = 0.1  # ... down to this
+    teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
+    teacher_noise: float = 0.0  # uniform noise mixed into the option distribution (sensitivity)
+    llm_backend: str = "local"  # teacher: local | openai | oracle
+    llm_mode: str = ""  # score | sample | choice; "" = the method's default (llm4teach: sample)
+    llm_model: str = ""  # local: HF dir or .gguf ("" = embedded SmolLM2-135M); openai: model name
+    llm_base_url: str = ""
+    llm_samples: int = 5
+    llm_temperature: float = 1.0
+    llm_max_tokens: int = 24
+    llm_cache: str = "default"  # cache directory; "default" = user cache dir, "" = no disk cache
+
+    @property
+    def switches(self) -> Switches:
+        return VARIANT_SWITCHES[self.variant] if self.variant else METHOD_SWITCHES[self.method]
+
+    @property
+    def resolved_llm_mode(self) -> str:
+        return self.llm_mode or ("sample" if self.switches.distill else "score")
+
+    def il_iterations(self) -> int:
+        """Iterations in phase I (0 for methods without an IL phase)."""
+        if self.switches.il == "off":
+            return 0
+        return max(1, math.ceil(self.pretrain_fraction * self.iterations))
 
     def validate(self) -> TrainConfig:
         """Canonicalise names and reject values that cannot work, with a one-line reason."""
         self.env = get_task(self.env).name
         if self.method not in METHODS:
             raise UserError(f"unknown method {self.method!r}; valid methods: {', '.join(METHODS)}")
+        if self.variant:
+            match = {v.lower(): v for v in VARIANTS}.get(self.variant.lower())
+            if match is None:
+                raise UserError(f"unknown variant {self.variant!r}; valid variants: {', '.join(VARIANTS)}")
+            if self.method != "ihac":
+                raise UserError(f"--variant is an ablation of ihac; it does not apply to --method {self.method}")
+            self.variant = match
+        if not 0 < self.pretrain_fraction < 1:
+            raise UserError(f"pretrain_fraction (p) must be in (0, 1), got {self.pretrain_fraction}")
+        for name in ("lambda_init", "lambda_decay", "lambda_fixed", "alpha", "teacher_smoothing", "teacher_noise"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise UserError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if self.lambda_interval <= 0 or self.llm_samples <= 0 or self.llm_max_tokens <= 0:
+            raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
+        if self.llm_backend not in ("local", "openai", "oracle"):
+            raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle")
+        if self.llm_mode not in ("", "score", "sample", "choice"):
+            raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
         if self.encoder not in ENCODERS:
             raise UserError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         positive = ("iterations", "num_envs", "trajectories_per_iteration", "epochs", "minibatch_size",
@@ -101,6 +189,13 @@ _PAPER_FIELDS = {
     ("rl", "max_grad_norm"): "max_grad_norm",
     ("eval", "eval_every_iterations"): "eval_every",
     ("eval", "eval_seeds"): "eval_episodes",
+    ("il", "alpha_value_coef"): "alpha",
+    ("il", "kl_coef_in_q_target"): "kl_target_coef",
+    ("il", "max_grad_norm_q"): "il_max_grad_norm",
+    ("il", "max_q_value"): "q_max",
+    ("il", "sampling_discount"): "lambda_decay",
+    ("il", "sampling_update_interval"): "lambda_interval",
+    ("il", "pretraining_fraction"): "pretrain_fraction",
 }
 
 

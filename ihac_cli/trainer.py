@@ -26,21 +26,28 @@ from rich.progress import (
 )
 
 from . import rundir
+from .algos.ihac import distill_coef, sampling_lambda, update_il
 from .algos.ppo import PPO, RolloutState
+from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task
 from .errors import UserError
 from .evaluate import policy_chooser, run_episodes
+from .llm.cache import default_cache_dir
+from .llm.gateway import Gateway, LLMSettings
+from .llm.ledger import COLUMNS as LEDGER_COLUMNS
+from .llm.ledger import LedgerRow
 
 METRIC_COLUMNS = [
     "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
-    "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction",
-    "steps_per_second", "time_s",
+    "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss",
+    "il_policy_kl", "il_td_loss", "lambda", "distill_coef",
+    *(f"llm_{c}" for c in LEDGER_COLUMNS), "steps_per_second", "time_s",
 ]
 EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_return", "std_return",
                 "success_rate"]
 #: Columns that depend on the machine's speed, not on the seed.
-TIMING_COLUMNS = ("steps_per_second", "time_s")
+TIMING_COLUMNS = ("steps_per_second", "time_s", "llm_seconds")
 
 
 def env_seeds(seed: int, n: int) -> list[int]:
@@ -63,7 +70,22 @@ class Progressive:
     elapsed: float = 0.0
     best: dict[str, Any] | None = None
     last_eval: dict[str, Any] | None = None
+    ledger: dict[str, Any] | None = None  # the LLM ledger's totals so far
 
+
+def llm_settings(cfg: TrainConfig) -> LLMSettings:
+    cache = str(default_cache_dir()) if cfg.llm_cache == "default" else (cfg.llm_cache or None)
+    return LLMSettings(backend=cfg.llm_backend, mode=cfg.resolved_llm_mode, model=cfg.llm_model or None,
+                       base_url=cfg.llm_base_url or None, samples=cfg.llm_samples, temperature=cfg.llm_temperature,
+                       max_tokens=cfg.llm_max_tokens, seed=cfg.seed, cache_dir=cache).validate()
+
+
+def make_teacher(cfg: TrainConfig, task: Task) -> Teacher | None:
+    if not cfg.switches.llm:
+        return None
+    gateway = Gateway(llm_settings(cfg))
+    return Teacher(task, gateway, prompt_task=cfg.switches.prompt, smoothing=cfg.teacher_smoothing,
+                   noise=cfg.teacher_noise)
 
 def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
     if old is None:
@@ -80,6 +102,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     obs_shape, max_steps = probe.observation_space.shape, task.max_steps
     probe.close()
     algo = PPO(cfg, obs_shape, task.n_actions, max_steps)
+    teacher = make_teacher(cfg, task)
     prog = Progressive()
     metrics: list[dict[str, Any]] = []
     evals: list[dict[str, Any]] = []
@@ -95,6 +118,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         envs = make_vector_env(task, cfg.num_envs, ckpt["envs"])
         state = ckpt["rollout"]
         prog = Progressive(**ckpt["progress"])
+        if teacher is not None and prog.ledger:
+            teacher.gateway.ledger.total = LedgerRow(**{k: prog.ledger[k] for k in LedgerRow.__dataclass_fields__})
         # Rows written after the checkpoint are recomputed identically; drop them.
         metrics = [r for r in rundir.read_csv(run_dir / rundir.METRICS) if int(r["iteration"]) <= prog.iteration]
         evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= prog.iteration]
@@ -116,10 +141,23 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     task_id = bar.add_task(f"{cfg.env} {cfg.method} seed {cfg.seed}", total=cfg.iterations, completed=prog.iteration,
                            status="")
     with bar:
+        n_il = cfg.il_iterations()
         while prog.iteration < cfg.iterations:
             start = time.perf_counter()
-            stats = algo.collect(envs, state)
-            losses = algo.update()
+            it = prog.iteration
+            phase = "il" if it < n_il else "rl"
+            lam, ks = sampling_lambda(cfg, it), distill_coef(cfg, it)
+            # IHAC's phase II asks the teacher nothing at all; the baselines ask throughout.
+            guide = teacher if teacher is not None and (phase == "il" or cfg.switches.il == "off") else None
+            stats = algo.collect(envs, state, guide, lam)
+            if phase == "il":
+                losses = update_il(cfg, algo.net, algo.optimizer, algo.buffer, algo.shuffler,
+                                   train_value=cfg.switches.il == "policy+value")
+            else:
+                losses = algo.update(ks)
+            led = teacher.gateway.ledger.close_iteration() if teacher is not None else LedgerRow().__dict__ | {"billed_tokens": 0}
+            if teacher is not None:
+                prog.ledger = teacher.gateway.ledger.totals()
             dt = time.perf_counter() - start
             prog.iteration += 1
             prog.env_steps += stats.steps
@@ -127,9 +165,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             prog.episodes += summary["episodes"]
             prog.elapsed += dt
             metrics.append({
-                "iteration": prog.iteration, "phase": "rl", "env_steps": prog.env_steps, "episodes": prog.episodes,
+                "iteration": prog.iteration, "phase": phase, "env_steps": prog.env_steps, "episodes": prog.episodes,
                 "iter_episodes": summary["episodes"], "mean_return": summary["mean_return"],
                 "success_rate": summary["success_rate"], "mean_length": summary["mean_length"], **losses,
+                "lambda": lam, "distill_coef": ks, **{f"llm_{k}": v for k, v in led.items()},
                 "steps_per_second": stats.steps / dt, "time_s": prog.elapsed,
             })
             last = prog.iteration == cfg.iterations
@@ -160,6 +199,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "final_eval": prog.last_eval,
         "best_eval": prog.best,
         "train_time_s": prog.elapsed,
+        "variant": cfg.variant or None,
+        "phase_switch_iteration": n_il if n_il else None,
+        "teacher": teacher.gateway.name if teacher is not None else None,
+        "llm": prog.ledger or (LedgerRow().__dict__ | {"billed_tokens": 0}),
         "train_steps_per_second": prog.env_steps / prog.elapsed if prog.elapsed else None,
     }
     rundir.atomic_write_json(run_dir / rundir.RESULT, result)

@@ -69,6 +69,6 @@ def test_update_reports_finite_losses():
     cfg, envs, algo, state = _toy(ContextBandit, 2, trajectories_per_iteration=16)
     algo.collect(envs, state)
     losses = algo.update()
-    assert set(losses) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction"}
+    assert set(losses) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss"}
     assert all(np.isfinite(v) for v in losses.values())
     assert 0 < losses["entropy"] <= np.log(6) + 1e-6

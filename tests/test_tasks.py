@@ -55,7 +55,8 @@ def test_minigrid_preset_comes_from_the_paper_table_2():
     assert preset == {
         "trajectories_per_iteration": 10, "epochs": 3, "minibatch_size": 128, "entropy_coef": 0.001,
         "value_coef": 0.5, "gamma": 0.99, "learning_rate": 0.001, "clip": 0.2, "max_grad_norm": 0.5,
-        "eval_every": 20, "eval_episodes": 5,
+        "eval_every": 20, "eval_episodes": 5, "alpha": 0.25, "kl_target_coef": 0.5, "il_max_grad_norm": 0.5,
+        "q_max": 2.0, "lambda_decay": 0.99, "lambda_interval": 10, "pretrain_fraction": 0.10,
     }
     cfg = resolve_config(env="KIB")
     assert cfg.env == "KeyInBox" and cfg.learning_rate == 0.001 and cfg.eval_every == 20

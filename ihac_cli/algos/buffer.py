@@ -16,7 +16,8 @@ class RolloutBuffer:
     its last reward, so here every ended episode simply stops the recursion.
     """
 
-    def __init__(self, capacity: int, num_envs: int, obs_shape: tuple[int, ...], n_actions: int):
+    def __init__(self, capacity: int, num_envs: int, obs_shape: tuple[int, ...], n_actions: int,
+                 with_next: bool = False):
         self.capacity, self.num_envs = capacity, num_envs
         self.obs = torch.zeros((capacity, num_envs, *obs_shape), dtype=torch.uint8)
         self.actions = torch.zeros((capacity, num_envs), dtype=torch.int64)
@@ -26,6 +27,15 @@ class RolloutBuffer:
         self.ended = torch.zeros((capacity, num_envs))
         self.advantages = torch.zeros((capacity, num_envs))
         self.returns = torch.zeros((capacity, num_envs))
+        # π_LLM(·|s) of every step (uniform where no teacher was asked).
+        self.llm_probs = torch.full((capacity, num_envs, n_actions), 1.0 / n_actions)
+        # For IHAC's phase I (eq. 1): s', π_LLM(·|s'), the raw reward and termination.
+        self.with_next = with_next
+        if with_next:
+            self.next_obs = torch.zeros((capacity, num_envs, *obs_shape), dtype=torch.uint8)
+            self.next_llm_probs = torch.full((capacity, num_envs, n_actions), 1.0 / n_actions)
+            self.raw_rewards = torch.zeros((capacity, num_envs))
+            self.terminated = torch.zeros((capacity, num_envs))
         self.size = 0
 
     def reset(self) -> None:

@@ -75,15 +75,18 @@ def _ego_flat_offsets(w: int) -> torch.Tensor:
 class ActorCritic(nn.Module):
     """Actor: embedding -> 64 -> ReLU -> action logits. Critic: embedding -> 64 -> ReLU -> V(s)."""
 
-    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, hidden: int = 64, encoder: str = "ego"):
+    def __init__(self, obs_shape: tuple[int, ...], n_actions: int, hidden: int = 64, encoder: str = "ego",
+                 critic: str = "v"):
         super().__init__()
         if encoder not in ENCODERS:
             raise ValueError(f"unknown encoder {encoder!r}")
-        self.encoder = encoder
+        self.encoder, self.critic_kind = encoder, critic
         w, h, c = obs_shape
         inputs = ((2 * w - 1) * (2 * h - 1) if encoder == "ego" else w * h) * c
         self.actor = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, n_actions, 0.01))
-        self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, 1, 1.0))
+        # critic "q": Q(s, ·) over the actions (IHAC's eq. 1); PPO then uses V = Σ_a π(a|s) Q(s, a).
+        self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(),
+                                    _layer(hidden, n_actions if critic == "q" else 1, 1.0))
 
     def encoded_shape(self, obs_shape: tuple[int, ...]) -> tuple[int, ...]:
         w, h, c = obs_shape
@@ -95,8 +98,20 @@ class ActorCritic(nn.Module):
         return egocentric(obs) if self.encoder == "ego" else obs
 
     def forward_encoded(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action logits, V(s))."""
+        logits, out = self.forward_q(enc)
+        return logits, self._value(logits, out)
+
+    def forward_q(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action logits, raw critic output: Q(s, ·) for a q critic, V(s) otherwise)."""
         x = enc.reshape(enc.shape[0], -1).float() * OBS_SCALE
-        return self.actor(x), self.critic(x).squeeze(-1)
+        return self.actor(x), self.critic(x)
+
+    def _value(self, logits: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
+        if self.critic_kind == "q":
+            # The policy is a constant weight here: PPO's value loss must not move the actor.
+            return (torch.softmax(logits, -1).detach() * out).sum(-1)
+        return out.squeeze(-1)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
         return self.encode(obs).reshape(obs.shape[0], -1).float() * OBS_SCALE
@@ -105,4 +120,4 @@ class ActorCritic(nn.Module):
         return self.forward_encoded(self.encode(obs))
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.critic(self.features(obs)).squeeze(-1)
+        return self.forward(obs)[1]

@@ -22,6 +22,11 @@ from .buffer import RolloutBuffer
 from .networks import ActorCritic
 
 
+def mixture(pi_theta: torch.Tensor, pi_llm: torch.Tensor, lam: float) -> torch.Tensor:
+    """μ = (1 - λ) π_θ + λ π_LLM, row-wise."""
+    return (1.0 - lam) * pi_theta + lam * pi_llm
+
+
 @dataclass
 class RolloutState:
     """What carries over between rollouts: the current observations and unfinished episodes."""
@@ -49,10 +54,15 @@ class EpisodeStats:
 
 
 class PPO:
+    """PPO, optionally guided by a teacher: actions from the mixture μ = (1-λ)π_θ + λπ_LLM
+    (λ = 0: the student acts alone), with log μ(a|s) stored so the PPO ratio is π_θ/μ, the
+    off-policy correction the IHAC authors' code missed (it stored the student's log-prob
+    for guided actions)."""
+
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
         self.cfg = cfg
         torch.manual_seed(cfg.seed)
-        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder)
+        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
         # fused: one kernel for all parameters, several times faster than the per-tensor loop on CPU.
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
@@ -60,36 +70,49 @@ class PPO:
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
         capacity = math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
-        self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(obs_shape), n_actions)
+        self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(obs_shape), n_actions,
+                                    with_next=cfg.switches.il != "off")
 
     # --- acting ---------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: np.ndarray) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Sample actions for a batch of observations: (actions, log-probs, values, encoded obs)."""
+    def act(self, obs: np.ndarray, llm_probs: torch.Tensor | None = None, lam: float = 0.0):
+        """Sample actions for a batch: (actions, log μ(a|s), values, encoded obs)."""
         enc = self.net.encode(torch.from_numpy(obs))
         logits, values = self.net.forward_encoded(enc)
-        logp_all = torch.log_softmax(logits, dim=-1)
-        actions = torch.multinomial(logp_all.exp(), 1, generator=self.sampler).squeeze(-1)
-        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values, enc
+        probs = torch.softmax(logits, dim=-1)
+        if llm_probs is not None and lam > 0:
+            probs = mixture(probs, llm_probs, lam)
+        actions = torch.multinomial(probs, 1, generator=self.sampler).squeeze(-1)
+        return actions, torch.log(probs.gather(-1, actions[:, None]).squeeze(-1)), values, enc
 
-    def collect(self, envs: gym.vector.VectorEnv, state: RolloutState) -> EpisodeStats:
+    def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
+                lam: float = 0.0) -> EpisodeStats:
         cfg, buf = self.cfg, self.buffer
         buf.reset()
         stats = EpisodeStats()
+        with_next = buf.with_next and teacher is not None
+        prev_open = None  # envs whose step t-1 continued into this step's obs
         while len(stats.returns) < cfg.trajectories_per_iteration:
-            actions, logprobs, values, enc = self.act(state.obs)
+            llm = torch.from_numpy(teacher.batch(state.obs)) if teacher is not None else None
+            if with_next and prev_open is not None:
+                buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]
+            actions, logprobs, values, enc = self.act(state.obs, llm, lam)
             next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)
+            raw = rewards.copy()
             ended = terminated | truncated
             state.ep_return += rewards
             state.ep_length += 1
+            after = next_obs  # s' of every env: the final obs where an episode ended
             if ended.any():
                 final_info = infos["final_info"]
+                after = next_obs.copy()
+                for i in np.nonzero(ended)[0]:
+                    after[i] = infos["final_obs"][i]
                 cut = np.nonzero(truncated & ~terminated)[0]
                 if len(cut):  # bootstrap time-limit truncation from V(final obs)
-                    final_obs = np.stack([infos["final_obs"][i] for i in cut])
                     with torch.no_grad():
-                        rewards[cut] += cfg.gamma * self.net.value(torch.from_numpy(final_obs)).numpy()
+                        rewards[cut] += cfg.gamma * self.net.value(torch.from_numpy(after[cut])).numpy()
                 for i in np.nonzero(ended)[0]:
                     stats.returns.append(float(state.ep_return[i]))
                     stats.lengths.append(int(state.ep_length[i]))
@@ -97,7 +120,21 @@ class PPO:
                 state.ep_return[ended] = 0.0
                 state.ep_length[ended] = 0
             buf.add(enc, actions, logprobs, values, rewards, ended)
+            if llm is not None:
+                buf.llm_probs[buf.size - 1] = llm
+            if with_next:
+                t = buf.size - 1
+                buf.next_obs[t] = self.net.encode(torch.from_numpy(after))
+                buf.raw_rewards[t] = torch.from_numpy(raw)
+                buf.terminated[t] = torch.from_numpy(terminated.astype(np.float32))
+                cut = np.nonzero(truncated & ~terminated)[0]
+                if len(cut):  # s' of a truncated episode is its final obs: ask about it now
+                    buf.next_llm_probs[t][cut] = torch.from_numpy(teacher.batch(after[cut]))
+                prev_open = torch.from_numpy(~ended)
             state.obs = next_obs
+        if with_next and prev_open is not None and prev_open.any():
+            idx = prev_open.nonzero().squeeze(-1).numpy()
+            buf.next_llm_probs[buf.size - 1][prev_open] = torch.from_numpy(teacher.batch(state.obs[idx]))
         stats.steps = buf.size * cfg.num_envs
         with torch.no_grad():
             last_values = self.net.value(torch.from_numpy(state.obs))
@@ -105,12 +142,16 @@ class PPO:
         return stats
 
     # --- learning -------------------------------------------------------------------
-    def update(self) -> dict[str, float]:
+    def update(self, distill_coef: float = 0.0) -> dict[str, float]:
+        """PPO epochs over the rollout; ``distill_coef`` > 0 adds LLM4Teach's
+        ks · CE(π_LLM, π_θ) with the stored π_LLM."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
         advantages, returns = buf.flat("advantages"), buf.flat("returns")
-        totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0}
+        llm_probs = buf.flat("llm_probs") if distill_coef else None
+        totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
+                  "distill_loss": 0.0}
         n_updates = 0
         for _ in range(cfg.epochs):
             for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
@@ -119,7 +160,7 @@ class PPO:
                 logp_all = torch.log_softmax(logits, dim=-1)
                 logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
                 entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                log_ratio = logp - old_logp[idx]
+                log_ratio = logp - old_logp[idx]  # log π_θ/μ: μ is whoever acted
                 ratio = log_ratio.exp()
 
                 adv = advantages[idx]
@@ -134,6 +175,10 @@ class PPO:
                     value_loss = 0.5 * ((values - returns[idx]) ** 2).mean()
 
                 loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                if llm_probs is not None:
+                    distill = -(llm_probs[idx] * logp_all).sum(-1).mean()
+                    loss = loss + distill_coef * distill
+                    totals["distill_loss"] += distill.item()
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm, foreach=True)

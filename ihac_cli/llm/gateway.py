@@ -86,33 +86,33 @@ class Gateway:
         self.ledger = ledger or Ledger()
         # First-level memo: (task, state text, options) -> (distribution, usages, failures), so
         # a state seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
-        self._memo: dict[tuple, tuple[np.ndarray, list[Usage], int]] = {}
+        self._memo: dict[tuple, tuple[np.ndarray, list[Usage]]] = {}
 
     @property
     def name(self) -> str:
         return "oracle" if self.backend is None else f"{self.backend.kind}:{self.backend.model}"
 
     def option_distribution(self, task: Task, state_text: str, options: list[str],
-                            obs: np.ndarray | None = None) -> np.ndarray:
-        """Probabilities over ``options`` (labels as offered in the prompt)."""
+                            obs: np.ndarray | None = None, template: str | None = None) -> np.ndarray:
+        """Probabilities over ``options`` (labels as offered in the prompt); ``template``
+        picks the prompt style (``ihac`` by default, or ``baseline``)."""
         if self.backend is None:
             return self._oracle(task, options, obs)
-        memo_key = (task.name, state_text, tuple(options))
+        style = template or "ihac"
+        memo_key = (task.name, style, state_text, tuple(options))
         hit = self._memo.get(memo_key)
         if hit is not None:
-            dist, usages, failures = hit
+            dist, usages = hit
             for usage in usages:
                 self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens,
                                    completion_tokens=usage.completion_tokens)
-            self.ledger.current.parse_failures += failures
             return dist.copy()
-        template = load_template(task.name)
-        prefix, suffix = template.prefix, template.suffix(state_text, options)
+        prompt = load_template(task.name, style=style)
+        prefix, suffix = prompt.prefix, prompt.suffix(state_text, options)
         s = self.settings
         usages: list[Usage] = []
-        failures = 0
         if s.mode == "score":
-            scores, usage = self._ask("score", prefix, suffix, options, {}, 0)
+            scores, usage, _ = self._ask("score", prefix, suffix, options, {}, 0)
             usages.append(usage)
             values = [(sum(x) / len(x) if s.length_normalise else sum(x)) if x else -math.inf for x in scores]
             dist = _softmax(np.array(values, dtype=np.float64))
@@ -122,20 +122,21 @@ class Gateway:
             counts = np.zeros(len(options))
             for i in range(k):
                 params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
-                text, usage = self._ask("generate", prefix, suffix, options, params, i)
+                text, usage, sent = self._ask("generate", prefix, suffix, options, params, i)
                 usages.append(usage)
                 choice = parse_answer(text, options)
                 if choice is None:
-                    failures += 1
+                    self.ledger.current.parse_failures += sent  # counted once, when the answer came
                     counts += 1.0 / len(options)
                 else:
                     counts[choice] += 1.0
             dist = counts / counts.sum()
-        self.ledger.current.parse_failures += failures
-        self._memo[memo_key] = (dist, usages, failures)
+        self._memo[memo_key] = (dist, usages)
         return dist.copy()
 
-    def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict, index: int) -> tuple[Any, Usage]:
+    def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
+             index: int) -> tuple[Any, Usage, bool]:
+        """(answer, usage, whether it was sent to the backend rather than read from the cache)."""
         s = self.settings
         key = cache_key(backend=self.backend.kind, model=self.backend.model, prompt=prefix + suffix, options=options,
                         mode=kind, params=params, sample=index)
@@ -143,7 +144,7 @@ class Gateway:
         if cached is not None:
             usage = Usage(**cached["usage"])
             self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
-            return cached["value"], usage
+            return cached["value"], usage, False
         start = time.perf_counter()
         if kind == "score":
             value, usage = self.backend.score(prefix, suffix, options)
@@ -154,12 +155,13 @@ class Gateway:
         self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
                            seconds=seconds)
         self.cache.set(key, {"value": value, "usage": asdict(usage)})
-        return value, usage
+        return value, usage, True
 
     def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
         if obs is None:
             raise ValueError("the oracle backend needs the observation")
         best = task.expert(obs).label
+        self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # a query, but no tokens
         dist = np.zeros(len(options))
         dist[options.index(best)] = 1.0
         return dist

@@ -12,8 +12,8 @@ class LedgerRow:
     prompt_tokens: int = 0  # billed: only for requests sent
     completion_tokens: int = 0
     requested_tokens: int = 0  # prompt + completion as if there were no cache
-    parse_failures: int = 0
-    llm_seconds: float = 0.0
+    parse_failures: int = 0  # answers (newly received) that named no offered option
+    seconds: float = 0.0
 
     @property
     def billed_tokens(self) -> int:
@@ -33,7 +33,7 @@ class Ledger:
     total: LedgerRow = field(default_factory=LedgerRow)
 
     def record(self, *, sent: bool, prompt_tokens: int, completion_tokens: int, seconds: float = 0.0) -> None:
-        row = LedgerRow(requests=int(sent), cache_hits=int(not sent), llm_seconds=seconds,
+        row = LedgerRow(requests=int(sent), cache_hits=int(not sent), seconds=seconds,
                         requested_tokens=prompt_tokens + completion_tokens)
         if sent:
             row.prompt_tokens, row.completion_tokens = prompt_tokens, completion_tokens

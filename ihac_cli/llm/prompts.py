@@ -30,15 +30,23 @@ def _choose(options: list[str]) -> str:
     return f"Choose an option from {json.dumps(options)}."
 
 
+STYLES = ("ihac", "baseline")
+
+
 @dataclass(frozen=True)
 class PromptTemplate:
     task: str
     title: str
     description: str
     examples: tuple[tuple[str, tuple[str, ...], str], ...]
+    style: str = "ihac"
 
     @property
     def prefix(self) -> str:
+        if self.style == "baseline":
+            # LLM4Teach's prompt as the paper modified it (appendix A): the observation and
+            # "Choose an option from [...]", nothing else.
+            return "Observation : "
         lines = [f"Problem title : {self.title}", f"Description : {self.description}", "", "Example:"]
         for observation, options, answer in self.examples:
             lines += [f"Observation : {observation} {_choose(list(options))}", f"Answer : {answer}", ""]
@@ -52,7 +60,12 @@ class PromptTemplate:
 
 
 @cache
-def load_template(task: str, directory: Path = PROMPTS_DIR) -> PromptTemplate:
+def load_template(task: str, directory: Path = PROMPTS_DIR, style: str = "ihac") -> PromptTemplate:
+    """The task's prompt: ``ihac`` (title, description, examples) or ``baseline``."""
+    if style not in STYLES:
+        raise UserError(f"unknown prompt style {style!r}; valid: {', '.join(STYLES)}")
+    if style == "baseline":
+        return PromptTemplate(task=task, title="", description="", examples=(), style="baseline")
     path = Path(directory) / f"{task}.toml"
     if not path.exists():
         raise UserError(f"no prompt template for {task} ({path} is missing); add prompts/{task}.toml")

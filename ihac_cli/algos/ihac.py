@@ -1,0 +1,101 @@
+"""IHAC (paper §3, Algorithm 1): phase I imitation with annealed mixture sampling and the
+policy + value loss of eq. 1, then phase II plain PPO from the same actor and critic.
+
+Eq. 1, per transition (s, a, r, s') from the phase-I rollout:
+
+    (1 - α) · KL(π_θ(·|s) || π_LLM(·|s))
+  + α · [Q_w(s, a) - (r + γ · E_{a'~π̄(·|s')} Q̄(s', a') - κ · KL(π̄(·|s') || π_LLM(·|s')))]²
+
+π̄ and Q̄ are a frozen copy of the network taken at the start of each phase-I update (the
+target network). Choices DESIGN leaves open, made here: the bootstrap and the KL(s') term
+vanish where the episode terminated (a truncated episode bootstraps from its final obs);
+Q̄ and the target are clipped to [-q_max, q_max]; the critic is a Q head, and phase II's
+PPO uses V(s) = Σ_a π_θ(a|s) Q_w(s, a) from that same head (no new V head), so phase II
+starts from the phase-I critic.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from ..config import TrainConfig
+from .buffer import RolloutBuffer
+from .networks import ActorCritic
+
+
+def sampling_lambda(cfg: TrainConfig, iteration: int) -> float:
+    """λ for the iteration about to run (0-based): λ_0 · decay^(iteration // interval) when
+    annealed, lambda_fixed for LLM×HRL's fixed mixture, 0 when the student acts alone.
+    IHAC samples from the mixture in phase I only."""
+    sw = cfg.switches
+    if sw.sampling == "none" or (sw.il != "off" and iteration >= cfg.il_iterations()):
+        return 0.0
+    if sw.sampling == "fixed":
+        return cfg.lambda_fixed
+    return cfg.lambda_init * cfg.lambda_decay ** (iteration // cfg.lambda_interval)
+
+
+def distill_coef(cfg: TrainConfig, iteration: int) -> float:
+    """LLM4Teach's ks: from ks_init down by ks_step per iteration, never below ks_min."""
+    if not cfg.switches.distill:
+        return 0.0
+    return max(cfg.ks_min, cfg.ks_init - cfg.ks_step * iteration)
+
+
+def kl(p_log: torch.Tensor, q_log: torch.Tensor) -> torch.Tensor:
+    """KL(p || q) row-wise from log-probabilities."""
+    return (p_log.exp() * (p_log - q_log)).sum(-1)
+
+
+def eq1_loss(cfg: TrainConfig, net: ActorCritic, target: ActorCritic, obs: torch.Tensor, actions: torch.Tensor,
+             rewards: torch.Tensor, terminated: torch.Tensor, next_obs: torch.Tensor, llm_probs: torch.Tensor,
+             next_llm_probs: torch.Tensor, train_value: bool = True) -> tuple[torch.Tensor, dict[str, float]]:
+    """Eq. 1 on a minibatch (encoded observations); returns (loss, parts)."""
+    logits, q = net.forward_q(obs)
+    logp = torch.log_softmax(logits, -1)
+    policy_kl = kl(logp, torch.log(llm_probs)).mean()
+    loss = (1 - cfg.alpha) * policy_kl
+    parts = {"il_policy_kl": policy_kl.item()}
+    if train_value:
+        with torch.no_grad():
+            t_logits, t_q = target.forward_q(next_obs)
+            t_logp = torch.log_softmax(t_logits, -1)
+            t_q = t_q.clamp(-cfg.q_max, cfg.q_max)
+            expected = (t_logp.exp() * t_q).sum(-1)
+            next_kl = kl(t_logp, torch.log(next_llm_probs))
+            alive = 1.0 - terminated
+            y = (rewards + cfg.gamma * alive * expected - cfg.kl_target_coef * alive * next_kl)
+            y = y.clamp(-cfg.q_max, cfg.q_max)
+        q_sa = q.gather(-1, actions[:, None]).squeeze(-1)
+        td = ((q_sa - y) ** 2).mean()
+        loss = loss + cfg.alpha * td
+        parts["il_td_loss"] = td.item()
+    return loss, parts
+
+
+def update_il(cfg: TrainConfig, net: ActorCritic, optimizer: torch.optim.Optimizer, buf: RolloutBuffer,
+              shuffler, train_value: bool) -> dict[str, float]:
+    """Phase-I epochs over the rollout with eq. 1. ``train_value=False`` (variant
+    NP+NS+IL) applies the policy term only: the critic gets no gradient and stays as it was."""
+    target = copy.deepcopy(net).requires_grad_(False)
+    data = {k: buf.flat(k) for k in ("obs", "actions", "raw_rewards", "terminated", "next_obs", "llm_probs",
+                                     "next_llm_probs")}
+    totals: dict[str, float] = {}
+    n = 0
+    for _ in range(cfg.epochs):
+        for idx in buf.minibatches(cfg.minibatch_size, shuffler):
+            idx = torch.from_numpy(idx)
+            loss, parts = eq1_loss(cfg, net, target, data["obs"][idx], data["actions"][idx], data["raw_rewards"][idx],
+                                   data["terminated"][idx], data["next_obs"][idx], data["llm_probs"][idx],
+                                   data["next_llm_probs"][idx], train_value)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            nn.utils.clip_grad_norm_(net.parameters(), cfg.il_max_grad_norm, foreach=True)
+            optimizer.step()
+            for k, v in parts.items():
+                totals[k] = totals.get(k, 0.0) + v
+            n += 1
+    return {k: v / max(n, 1) for k, v in totals.items()}
