@@ -55,7 +55,7 @@ def main() -> None:
     task = get_task("SimpleDoorKey")
     backend = LocalBackend()
     start = time.perf_counter()
-    backend.lm
+    _ = backend.lm
     print(f"embedded model {backend.model} loaded in {time.perf_counter() - start:.1f} s")
 
     backend.reuse_prefix = True

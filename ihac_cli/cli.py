@@ -190,6 +190,88 @@ def expert(
     _print_eval(f"{task.name}: expert options through the ActionNet", {"episodes": episodes, **stats}, as_json)
 
 
+# --- sweeps ----------------------------------------------------------------------------
+def _sweep_common(kind: str, env: str, runs, description: dict, sweep_dir: Path | None, runs_dir: Path,
+                  iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None, llm: str | None) -> None:
+    from . import sweep
+
+    base: dict[str, Any] = {"env": get_task(env).name, **parse_overrides(set_ or [])}
+    if iterations is not None:
+        base["iterations"] = iterations
+    if llm is not None:
+        base["llm_backend"] = llm
+    target = sweep_dir or runs_dir / "sweeps" / "-".join([kind, base["env"], *description.get("tag", [])])
+    description = {k: v for k, v in description.items() if k != "tag"}
+    if dry_run:
+        configs = [resolve_config(**{**base, **r.overrides}) for r in runs]
+        table = Table(title=f"{kind} sweep -> {target}  ({len(runs)} runs)")
+        for col in ("run", "status", "method", "variant", "seed", "iterations", "p", "alpha", "lambda decay", "noise"):
+            table.add_column(col)
+        for r, c in zip(runs, configs):
+            table.add_row(r.name, sweep.status(target / r.name), c.method, c.variant or "-", str(c.seed),
+                          str(c.iterations), f"{c.pretrain_fraction:g}", f"{c.alpha:g}", f"{c.lambda_decay:g}",
+                          f"{c.teacher_noise:g}")
+        out.print(table)
+        return
+    target.mkdir(parents=True, exist_ok=True)
+    configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
+    outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True))
+    failed = [n for n, o in outcome.items() if o.startswith("failed")]
+    out.print(f"{kind} sweep {target}: {len(outcome) - len(failed)}/{len(outcome)} runs finished"
+              + (f"; failed (rerun to retry): {', '.join(failed)}" if failed else ""))
+    if failed:
+        raise typer.Exit(1)
+
+
+SweepDir = Annotated[Path | None, typer.Option("--sweep-dir", help="Sweep directory [default: RUNS_DIR/sweeps/KIND-ENV...].")]
+Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local process pool).")]
+DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
+SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
+
+
+@app.command()
+@user_errors
+def ablate(
+    env: Annotated[str, typer.Option("--env", "-e", help="Task (the paper: KeyInBox).")] = "KeyInBox",
+    variant: Annotated[list[str] | None, typer.Option(help="Variant(s) to run (repeatable) [default: all five].")] = None,
+    seeds: Annotated[str, typer.Option(help="Seeds: 0-4 or 0,1,2.")] = "0-4",
+    iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
+    runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
+    set_: SetOpt = None,
+    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
+) -> None:
+    """The paper's ablation (§4.5): Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV over seeds."""
+    from . import sweep
+
+    seed_list = sweep.parse_seeds(seeds)
+    runs = sweep.ablation_grid(list(variant or []), seed_list)
+    variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: sweep.VARIANTS.index(v))
+    _sweep_common("ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
+                  iterations, workers, dry_run, set_, llm)
+
+
+@app.command()
+@user_errors
+def sensitivity(
+    env: Annotated[str, typer.Option("--env", "-e", help="Task.")] = "SimpleDoorKey",
+    param: Annotated[str, typer.Option(help="p (IL fraction), r (α:(1-α), e.g. 1:3), lambda (λ decay) or teacher-noise.")] = "p",
+    values: Annotated[str, typer.Option(help="Comma-separated values, e.g. 0.05,0.10,0.15 or 1:3,1:1,3:1.")] = "0.05,0.10,0.15",
+    seeds: Annotated[str, typer.Option(help="Seeds: 0-4 or 0,1,2.")] = "0-2",
+    iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
+    runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
+    set_: SetOpt = None,
+    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
+) -> None:
+    """IHAC's sensitivity to p, r = α:(1-α), the λ decay, or teacher noise (paper appendix C)."""
+    from . import sweep
+
+    pairs = sweep.parse_values(param, values)
+    seed_list = sweep.parse_seeds(seeds)
+    runs = sweep.sensitivity_grid(param, pairs, seed_list)
+    _sweep_common("sensitivity", env, runs, {"param": param, "values": [p for p, _ in pairs], "seeds": seed_list,
+                                             "tag": [param]}, sweep_dir, runs_dir, iterations, workers, dry_run, set_, llm)
+
+
 # --- the LLM teacher -------------------------------------------------------------------
 llm_app = typer.Typer(help="Ask the LLM teacher, inspect its cache, measure it against the expert.",
                       no_args_is_help=True)

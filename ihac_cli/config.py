@@ -106,6 +106,8 @@ class TrainConfig:
     llm_temperature: float = 1.0
     llm_max_tokens: int = 24
     llm_cache: str = "default"  # cache directory; "default" = user cache dir, "" = no disk cache
+    llm_timeout: float = 30.0  # seconds per server request
+    llm_max_retries: int = 4  # retries of transient server failures before giving up
 
     @property
     def switches(self) -> Switches:

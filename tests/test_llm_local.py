@@ -19,7 +19,7 @@ OPTIONS = ["explore", "go to box, toggle box"]
 @pytest.fixture(scope="module")
 def backend():
     b = LocalBackend()
-    b.lm  # load once for the module
+    _ = b.lm  # load once for the module
     return b
 
 

@@ -162,3 +162,36 @@ def test_unreachable_server_is_a_clear_error():
     backend = _backend(f"http://127.0.0.1:{_free_port()}/v1", max_retries=1)
     with pytest.raises(LLMServerError, match="check that it is running"):
         backend.generate("p", "s", temperature=0, max_tokens=5, seed=0)
+
+
+def test_a_server_dying_mid_run_loses_nothing_and_the_run_resumes(faulty, tmp_path):
+    """ihac trains against the loopback server; it dies (500 forever) during phase I; the run
+    stops with one clear line, its files are intact, and it resumes once the server is back."""
+    from typer.testing import CliRunner
+
+    from ihac_cli.cli import app
+
+    url, script, seen = faulty
+    runner = CliRunner()
+    args = ["train", "--env", "SDK", "--method", "ihac", "--iterations", "4", "--num-envs", "2", "--quiet",
+            "--llm", "openai", "--llm-base-url", url, "--llm-model", "m", "--llm-mode", "choice",
+            "--llm-cache", str(tmp_path / "cache"), "--runs-dir", str(tmp_path), "--run-name", "r",
+            "--set", "pretrain_fraction=0.5", "--set", "trajectories_per_iteration=2", "--set", "checkpoint_every=1",
+            "--set", "eval_every=100", "--set", "eval_episodes=1"]
+    # Healthy for the first requests, then it dies: every later request fails.
+    script += ["ok"] * 3 + ["500"] * 10_000
+    died = runner.invoke(app, [*args, "--set", "llm_max_retries=1"])
+    run = tmp_path / "r"
+    assert died.exit_code == 2, died.output
+    lines = [line for line in died.output.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and "failed 2 times (HTTP 500)" in lines[0]
+    assert (run / "config.json").exists() and not (run / "result.json").exists()
+    assert not list(run.rglob("*.tmp"))
+    before = (run / "config.json").read_bytes()
+    script.clear()  # the server is back
+    resumed = runner.invoke(app, ["train", "--resume", str(run), "--quiet"])
+    assert resumed.exit_code == 0, resumed.output
+    assert (run / "config.json").read_bytes() == before
+    rows = (run / "metrics.csv").read_text().splitlines()[1:]
+    assert [r.split(",")[0] for r in rows] == ["1", "2", "3", "4"]
+    assert json.loads((run / "result.json").read_text())["status"] == "finished"

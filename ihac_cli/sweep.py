@@ -1,0 +1,158 @@
+"""Sweeps: the ablation and sensitivity grids as ordinary run directories under one sweep
+directory with a ``sweep.json`` describing the grid. Finished runs are skipped, interrupted
+ones resumed, failed ones reported (and retried on the next invocation)."""
+
+from __future__ import annotations
+
+import json
+import traceback
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+from . import rundir
+from .config import VARIANTS, resolve_config
+from .errors import UserError
+
+#: --param name -> (config field, parser of one value)
+SENSITIVITY = {
+    "p": "pretrain_fraction",
+    "r": "alpha",
+    "lambda": "lambda_decay",
+    "teacher-noise": "teacher_noise",
+}
+
+
+@dataclass(frozen=True)
+class SweepRun:
+    name: str
+    overrides: dict[str, Any]
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``0-4`` or ``0,2,5`` (or a mix: ``0-2,7``)."""
+    seeds: list[int] = []
+    try:
+        for part in str(text).split(","):
+            part = part.strip()
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds += range(lo, hi + 1)
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        raise UserError(f"--seeds expects a range like 0-4 or a list like 0,1,2, got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise UserError(f"--seeds expects non-negative seeds, got {text!r}")
+    return sorted(set(seeds))
+
+
+def _ratio_to_alpha(value: str) -> float:
+    """r = α : (1 - α) given as "1:3" (α = 0.25) or as a number α/(1-α)."""
+    if ":" in value:
+        a, b = (float(x) for x in value.split(":", 1))
+        if a <= 0 or b <= 0:
+            raise ValueError(value)
+        return a / (a + b)
+    ratio = float(value)
+    if ratio <= 0:
+        raise ValueError(value)
+    return ratio / (1 + ratio)
+
+
+def parse_values(param: str, text: str) -> list[tuple[str, float]]:
+    """(label, config value) pairs for ``--param``/``--values``."""
+    if param not in SENSITIVITY:
+        raise UserError(f"unknown --param {param!r}; valid: {', '.join(SENSITIVITY)}")
+    out = []
+    for raw in [v.strip() for v in str(text).split(",") if v.strip()]:
+        try:
+            value = _ratio_to_alpha(raw) if param == "r" else float(raw)
+        except ValueError:
+            raise UserError(f"--values for {param} must be {'ratios like 1:3 or numbers' if param == 'r' else 'numbers'}"
+                            f", got {raw!r} in {text!r}") from None
+        out.append((raw, value))
+    if not out:
+        raise UserError("--values is empty; give a comma-separated list like 0.05,0.10,0.15")
+    return out
+
+
+def ablation_grid(variants: list[str], seeds: list[int]) -> list[SweepRun]:
+    canon = {v.lower(): v for v in VARIANTS}
+    picked = []
+    for v in variants or list(VARIANTS):
+        if v.lower() not in canon:
+            raise UserError(f"unknown variant {v!r}; valid variants: {', '.join(VARIANTS)}")
+        picked.append(canon[v.lower()])
+    return [SweepRun(f"{v}-seed{s}", {"method": "ihac", "variant": v, "seed": s}) for v in picked for s in seeds]
+
+
+def sensitivity_grid(param: str, values: list[tuple[str, float]], seeds: list[int]) -> list[SweepRun]:
+    field = SENSITIVITY[param]
+    return [SweepRun(f"{param}={label.replace(':', '-')}-seed{s}", {"method": "ihac", field: value, "seed": s})
+            for label, value in values for s in seeds]
+
+
+def prepare(sweep_dir: Path, description: dict[str, Any], runs: list[SweepRun], base: dict[str, Any]) -> list:
+    """Validate every run's config up front (a bad value fails before anything runs) and
+    write or check sweep.json; returns the resolved configs."""
+    configs = [resolve_config(**{**base, **run.overrides}) for run in runs]
+    grid = {**description, "base": base, "runs": [asdict(r) for r in runs]}
+    path = Path(sweep_dir) / "sweep.json"
+    if path.exists():
+        try:
+            old = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise UserError(f"{path} is corrupt; move the sweep directory away or pick another --sweep-dir") from None
+        if {k: old.get(k) for k in grid} != grid:
+            raise UserError(f"{sweep_dir} holds a different sweep; pick another --sweep-dir to run this grid")
+    else:
+        rundir.atomic_write_json(path, {**grid, "created": datetime.now(timezone.utc).isoformat(timespec="seconds")})
+    return configs
+
+
+def status(run_dir: Path) -> str:
+    if (run_dir / rundir.RESULT).exists():
+        return "finished"
+    if (run_dir / rundir.CONFIG).exists():
+        return "partial"
+    return "new"
+
+
+def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[str, str]:
+    from .config import TrainConfig
+    from .trainer import train
+
+    try:
+        cfg = TrainConfig.from_dict(cfg_dict).validate()
+        run_dir = Path(sweep_dir) / name
+        resume = status(run_dir) == "partial"
+        if not resume:
+            rundir.create_run_dir(Path(sweep_dir), name, cfg)
+        train(cfg, run_dir, resume=resume, progress=False)
+        return name, "finished"
+    except Exception as exc:  # report, keep going; the next invocation retries it
+        return name, f"failed: {exc.__class__.__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
+
+
+def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int, echo=print) -> dict[str, str]:
+    todo = [(r, c) for r, c in zip(runs, configs) if status(Path(sweep_dir) / r.name) != "finished"]
+    outcome = {r.name: "skipped (finished)" for r in runs if status(Path(sweep_dir) / r.name) == "finished"}
+    echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run on {workers} worker(s)")
+    if workers <= 1:
+        for run, cfg in todo:
+            name, result = _run_one(str(sweep_dir), run.name, cfg.to_dict())
+            outcome[name] = result
+            echo(f"  {name}: {result}")
+        return outcome
+    with ProcessPoolExecutor(workers) as pool:
+        futures = [pool.submit(_run_one, str(sweep_dir), run.name, cfg.to_dict()) for run, cfg in todo]
+        for fut in as_completed(futures):
+            name, result = fut.result()
+            outcome[name] = result
+            echo(f"  {name}: {result}")
+    return outcome

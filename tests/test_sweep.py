@@ -1,0 +1,80 @@
+"""ablate / sensitivity: grids of ordinary run directories, resumable, on a process pool."""
+
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ihac_cli.cli import app
+from ihac_cli.errors import UserError
+from ihac_cli.sweep import parse_seeds, parse_values
+
+runner = CliRunner()
+TINY = ["--iterations", "2", "--llm", "oracle", "--set", "num_envs=2", "--set", "trajectories_per_iteration=2",
+        "--set", "eval_every=100", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5"]
+
+
+def test_seed_and_value_parsing():
+    assert parse_seeds("0-4") == [0, 1, 2, 3, 4] and parse_seeds("0,2,2,5") == [0, 2, 5]
+    assert parse_values("r", "1:3,1:1,3:1") == [("1:3", 0.25), ("1:1", 0.5), ("3:1", 0.75)]
+    assert parse_values("p", "0.05, 0.10") == [("0.05", 0.05), ("0.10", 0.10)]
+    for bad in ("4-1", "x", "-1"):
+        with pytest.raises(UserError):
+            parse_seeds(bad)
+    with pytest.raises(UserError, match="must be numbers"):
+        parse_values("lambda", "0.9,fast")
+    with pytest.raises(UserError, match="unknown --param"):
+        parse_values("gamma", "0.9")
+
+
+def _mtimes(run):
+    return {p.name: p.stat().st_mtime_ns for p in run.rglob("*") if p.is_file()}
+
+
+def test_ablate_runs_the_grid_and_resumes_without_rerunning_finished_runs(tmp_path):
+    args = ["ablate", "--env", "KIB", "--variant", "Base", "--variant", "NP+NS+IL+TV", "--seeds", "0-1",
+            "--sweep-dir", str(tmp_path / "sw"), "--workers", "2", *TINY]
+    dry = runner.invoke(app, [*args, "--dry-run"])
+    assert dry.exit_code == 0 and "4 runs" in dry.output and not (tmp_path / "sw").exists()
+    first = runner.invoke(app, args)
+    assert first.exit_code == 0, first.output
+    sw = tmp_path / "sw"
+    grid = json.loads((sw / "sweep.json").read_text())
+    assert grid["kind"] == "ablate" and grid["variants"] == ["Base", "NP+NS+IL+TV"] and len(grid["runs"]) == 4
+    names = sorted(p.name for p in sw.iterdir() if p.is_dir())
+    assert names == ["Base-seed0", "Base-seed1", "NP+NS+IL+TV-seed0", "NP+NS+IL+TV-seed1"]
+    for name in names:
+        assert json.loads((sw / name / "result.json").read_text())["status"] == "finished"
+    cfg = json.loads((sw / "Base-seed1" / "config.json").read_text())["config"]
+    assert cfg["variant"] == "Base" and cfg["seed"] == 1 and cfg["env"] == "KeyInBox"
+    # Half-finish the sweep: one run loses its result (as if killed before the end).
+    (sw / "Base-seed1" / "result.json").unlink()
+    kept = _mtimes(sw / "Base-seed0")
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert "3 finished, 1 to run" in " ".join(again.output.split())
+    assert _mtimes(sw / "Base-seed0") == kept
+    assert (sw / "Base-seed1" / "result.json").exists()
+
+
+def test_sensitivity_sweep_and_a_changed_grid_is_refused(tmp_path):
+    args = ["sensitivity", "--env", "SDK", "--param", "r", "--values", "1:3,3:1", "--seeds", "0",
+            "--sweep-dir", str(tmp_path / "sens"), *TINY]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    alphas = sorted(json.loads((p / "config.json").read_text())["config"]["alpha"]
+                    for p in (tmp_path / "sens").iterdir() if p.is_dir())
+    assert alphas == [0.25, 0.75]
+    changed = runner.invoke(app, [*args[:6], "1:1", *args[7:]])
+    assert changed.exit_code == 2 and "different sweep" in changed.output
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["sensitivity", "--param", "p", "--values", "0.05,abc"], "must be numbers"),
+    (["sensitivity", "--param", "p", "--values", "0.5,1.0"], "must be in (0, 1)"),
+    (["ablate", "--variant", "NoSuch"], "unknown variant"),
+    (["ablate", "--seeds", "three"], "--seeds expects"),
+])
+def test_bad_sweep_input_is_a_one_line_error(tmp_path, args, needle):
+    result = runner.invoke(app, [*args, "--runs-dir", str(tmp_path), "--dry-run"])
+    assert result.exit_code == 2 and needle in result.output and len(result.output.strip().splitlines()) == 1
