@@ -126,38 +126,68 @@ class LocalBackend:
         return len(self._ids(text))
 
     # --- key/value states -------------------------------------------------------------
-    @torch.no_grad()
-    def _state_after(self, prefix_ids: list[int], suffix_ids: list[int]) -> tuple[Any, torch.Tensor]:
-        """Cache and last logits after prefix + suffix; the prefix part comes from memory."""
-        if not self.reuse_prefix:
-            out = self._run(prefix_ids + suffix_ids)
-            return out.past_key_values, out.logits[0, -1]
+    def _prefix_cache(self, prefix_ids: list[int]) -> Any:
+        """The prefix's key/value cache, computed once, cut back to the prefix."""
         key = ",".join(map(str, prefix_ids))
         if key not in self._prefix_states:
             out = self._run(prefix_ids)
             self._prefix_states[key] = (out.past_key_values, out.logits[0, -1], len(prefix_ids))
         cache, _, n = self._prefix_states[key]
         _crop_to(cache, n)  # drop whatever the previous query appended
+        return cache
+
+    @torch.no_grad()
+    def _state_after(self, prefix_ids: list[int], suffix_ids: list[int]) -> tuple[Any, torch.Tensor]:
+        """Cache and last logits after prefix + suffix; the prefix part comes from memory."""
+        if not self.reuse_prefix:
+            out = self._run(prefix_ids + suffix_ids)
+            return out.past_key_values, out.logits[0, -1]
+        cache = self._prefix_cache(prefix_ids)
         out = self._run(suffix_ids, cache)
         return out.past_key_values, out.logits[0, -1]
 
     # --- the Backend interface ------------------------------------------------------
     @torch.no_grad()
     def score(self, prefix: str, suffix: str, continuations: list[str]) -> tuple[list[list[float]], Usage]:
+        """One forward pass for all options: row i is (suffix + option i), right-padded, on
+        top of the prefix's cached key/value states repeated once per row. Without reuse the
+        whole prompt is run first (once), then the options. A padded position is never
+        attended to by a real one."""
         with self._lock:
             prefix_ids, suffix_ids = self.prompt_ids(prefix, suffix)
-            cache, last = self._state_after(prefix_ids, suffix_ids)
-            base = cache.get_seq_length()
-            scores, prompt_tokens = [], 0
-            for text in continuations:
-                ids = self._ids(" " + text)
-                out = self._run(ids, cache)
-                logits = torch.cat([last[None], out.logits[0, :-1]])
+            options = [self._ids(" " + text) for text in continuations]
+            last = None
+            if self.reuse_prefix:
+                cache, base, head = self._prefix_cache(prefix_ids), len(prefix_ids), suffix_ids
+            else:
+                first = self._run(prefix_ids + suffix_ids)
+                cache, base, head = first.past_key_values, len(prefix_ids) + len(suffix_ids), []
+                last = first.logits[0, -1]
+            k, width = len(options), len(head) + max(len(ids) for ids in options)
+            batch = torch.zeros((k, width), dtype=torch.long)
+            mask = torch.zeros((k, base + width), dtype=torch.long)
+            for i, ids in enumerate(options):
+                row = head + ids
+                batch[i, : len(row)] = torch.tensor(row)
+                mask[i, : base + len(row)] = 1
+            if k > 1:
+                cache.batch_repeat_interleave(k)
+            out = self.lm(batch, attention_mask=mask, use_cache=True, **{_cache_kwarg(type(self.lm)): cache})
+            scores = []
+            for i, ids in enumerate(options):
+                # Logits at position j predict token j + 1: the option's tokens follow the head.
+                if head:
+                    logits = out.logits[i, len(head) - 1 : len(head) - 1 + len(ids)]
+                else:
+                    logits = torch.cat([last[None], out.logits[i, : len(ids) - 1]])
                 logp = torch.log_softmax(logits.float(), -1).gather(-1, torch.tensor(ids)[:, None]).squeeze(-1)
                 scores.append(logp.tolist())
+            if self.reuse_prefix:
+                if k > 1:
+                    cache.batch_select_indices(torch.tensor([0]))
                 _crop_to(cache, base)
-                # Billed as a server bills it: one scoring prompt per option.
-                prompt_tokens += len(prefix_ids) + len(suffix_ids) + len(ids)
+            # Billed as a server bills it: one scoring prompt per option.
+            prompt_tokens = sum(len(prefix_ids) + len(suffix_ids) + len(ids) for ids in options)
             return scores, Usage(prompt_tokens=prompt_tokens)
 
     @torch.no_grad()
