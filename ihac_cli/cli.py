@@ -166,7 +166,8 @@ def eval_(
     net_state = state["net"] if "net" in state else state["algo"]["net"]
     task = get_task(cfg.env)
     probe = task.make_env()
-    net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder)
+    net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
+                      critic=cfg.switches.critic)
     probe.close()
     net.load_state_dict(net_state)
     stats = run_episodes(task, policy_chooser(net, deterministic, cfg.seed), episodes,

@@ -42,6 +42,14 @@ def test_every_method_runs_two_iterations_on_every_minigrid_task(tmp_path, task,
         assert all(a > 0 for a in asked) and {r["phase"] for r in rows} == {"rl"}
 
 
+def test_eval_loads_an_ihac_run_with_its_q_critic(tmp_path):
+    run, _ = _train(tmp_path, "q", "--env", "SDK", "--method", "ihac", "--iterations", "2", "--llm", "oracle",
+                    "--set", "pretrain_fraction=0.5")
+    result = runner.invoke(app, ["eval", str(run), "--episodes", "2", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["episodes"] == 2
+
+
 def test_ihac_phase_two_sends_no_llm_request_with_the_local_model(tmp_path):
     run, rows = _train(tmp_path, "local", "--env", "KIB", "--method", "ihac", "--iterations", "3",
                        "--llm-cache", str(tmp_path / "cache"), "--set", "pretrain_fraction=0.34")
