@@ -79,11 +79,11 @@ class PPO:
         """Sample actions for a batch: (actions, log μ(a|s), values, encoded obs)."""
         enc = self.net.encode(torch.from_numpy(obs))
         logits, values = self.net.forward_encoded(enc)
-        probs = torch.softmax(logits, dim=-1)
+        logp_all = torch.log_softmax(logits, dim=-1)
         if llm_probs is not None and lam > 0:
-            probs = mixture(probs, llm_probs, lam)
-        actions = torch.multinomial(probs, 1, generator=self.sampler).squeeze(-1)
-        return actions, torch.log(probs.gather(-1, actions[:, None]).squeeze(-1)), values, enc
+            logp_all = torch.log(mixture(logp_all.exp(), llm_probs, lam))
+        actions = torch.multinomial(logp_all.exp(), 1, generator=self.sampler).squeeze(-1)
+        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values, enc
 
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0) -> EpisodeStats:
