@@ -52,7 +52,7 @@ RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="IHAC_RUNS_DIR", hel
 Positive = functools.partial(typer.Option, min=1)
 
 
-LLMBackend = Annotated[str, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
+LLMBackend = Annotated[str, typer.Option("--llm", "--backend", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
 LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice.")]
 LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
                                              help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
