@@ -184,8 +184,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                     rundir.atomic_torch_save(run_dir / rundir.BEST, {"net": algo.net.state_dict(), "iteration": prog.iteration})
             if evaluated or prog.iteration % cfg.checkpoint_every == 0:
                 save()
+            guided = f"{phase} λ {lam:.2f}  tokens {led['billed_tokens']:,}  " if teacher is not None else ""
             bar.update(task_id, completed=prog.iteration, status=(
-                f"success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "
+                f"{guided}success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "
                 f"{stats.steps / dt:,.0f} steps/s"))
     envs.close()
 
