@@ -75,17 +75,18 @@ def main() -> None:
     with ProcessPoolExecutor(args.workers) as pool:
         list(pool.map(launch, jobs))
 
-    print(f"teacher {args.teacher}, {args.iterations} iterations, seeds {seeds}; env steps to eval success >= "
+    print(f"teacher {args.teacher}, {args.iterations} iterations (means over seeds; final = last evaluation), seeds {seeds}; env steps to eval success >= "
           f"{args.threshold} ({args.eval_episodes} held-out episodes every {args.eval_every} iterations)")
-    print(f"{'task':14} {'method':10} {'steps to 0.9 (per seed)':34} {'success':>8} {'avg steps':>9} {'return':>7} "
-          f"{'tokens billed':>14} {'requested':>12}")
+    print(f"{'task':14} {'method':10} {'steps to 0.9 (per seed)':26} {'success':>8} {'avg steps':>9} {'return':>7} "
+          f"{'teacher queries':>15} {'tokens billed':>14} {'requested':>13}")
     for env in envs:
         for method in methods:
             s = [summarise(run_dir(args, env, method, seed), args.threshold) for seed in seeds]
             hits = ", ".join("-" if x["hit"] is None else f"{x['hit'] / 1e3:.0f}k" for x in s)
-            print(f"{env:14} {method:10} {hits:34} {np.mean([x['success'] for x in s]):8.2f} "
+            print(f"{env:14} {method:10} {hits:26} {np.mean([x['success'] for x in s]):8.2f} "
                   f"{np.mean([x['steps'] for x in s]):9.1f} {np.mean([x['return'] for x in s]):7.3f} "
-                  f"{np.mean([x['billed'] for x in s]):14,.0f} {np.mean([x['requested'] for x in s]):12,.0f}")
+                  f"{np.mean([x['requests'] for x in s]):15,.0f} {np.mean([x['billed'] for x in s]):14,.0f} "
+                  f"{np.mean([x['requested'] for x in s]):13,.0f}")
 
 
 if __name__ == "__main__":
