@@ -191,6 +191,43 @@ def expert(
     _print_eval(f"{task.name}: expert options through the ActionNet", {"episodes": episodes, **stats}, as_json)
 
 
+@app.command()
+@user_errors
+def report(
+    runs: Annotated[Path, typer.Option("--runs", envvar="IHAC_RUNS_DIR", help="Where the run directories are.")] = Path("runs"),
+    out_dir: Annotated[Path, typer.Option("--out", help="Where tables and figures go.")] = Path("reports"),
+    env: Annotated[str | None, typer.Option("--env", "-e", help="Only this task.")] = None,
+    method: Annotated[str | None, typer.Option(help="Only this method.")] = None,
+    sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (its directory name).")] = None,
+) -> None:
+    """The paper's tables (CSV + Markdown) and curves (PNG) from finished runs, beside the paper's figures."""
+    from . import report as rep
+
+    if not runs.is_dir():
+        raise UserError(f"{runs} is not a directory; pass --runs DIR with run directories made by 'ihac train'")
+    if env:
+        env = get_task(env).name
+    built = rep.build(runs, out_dir, env, method, sweep)
+    found = built["found"]
+    for path, why in found.skipped:
+        err.print(f"skipped {path}: {why}", markup=False, soft_wrap=True)
+    for path in found.in_progress:
+        err.print(f"in progress, not reported: {path}", markup=False, soft_wrap=True)
+    if not found.finished:
+        raise UserError(f"no finished runs under {runs}" + (" matching the filters" if env or method or sweep else "")
+                        + "; train some with 'ihac train'")
+    for name, rows in built["tables"].items():
+        if rows:
+            table = Table(title=name)
+            for col in rows[0]:
+                table.add_column(col)
+            for row in rows:
+                table.add_row(*[str(v) for v in row.values()])
+            out.print(table)
+    out.print(f"{len(found.finished)} runs reported; tables and {len(built['figures'])} figures in {out_dir} "
+              "(paper_* columns are the paper's own figures)")
+
+
 # --- sweeps ----------------------------------------------------------------------------
 def _sweep_common(kind: str, env: str, runs, description: dict, sweep_dir: Path | None, runs_dir: Path,
                   iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None, llm: str | None) -> None:

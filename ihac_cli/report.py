@@ -1,0 +1,263 @@
+"""runs/ -> the paper's tables (CSV + Markdown) and curves (PNG), beside the paper's figures.
+
+A run counts when it has a result.json; runs still in progress are listed, not mixed in;
+unreadable ones are skipped with the reason. Runs are grouped by (task, method) for Table 1
+and the curves, by variant for the ablation table (runs inside ``ablate`` sweeps) and by the
+swept value for the sensitivity tables.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections import defaultdict
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import rundir
+
+METHOD_LABEL = {"ihac": "IHAC", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
+SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
+
+
+@dataclass
+class Run:
+    path: Path
+    config: dict[str, Any]
+    result: dict[str, Any]
+    evals: list[dict[str, str]]
+    metrics: list[dict[str, str]]
+    sweep: dict[str, Any] | None = None
+
+    @property
+    def teacher(self) -> str:
+        """oracle, local:<model>, openai:<model>, or - for runs without a teacher."""
+        return self.result.get("teacher") or "-"
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return self.config["env"], self.config["method"], self.teacher
+
+    @property
+    def label(self) -> str:
+        name = METHOD_LABEL.get(self.config["method"], self.config["method"])
+        return name if self.teacher == "-" else f"{name} ({self.teacher.split(':')[0]})"
+
+
+@dataclass
+class Collection:
+    finished: list[Run] = field(default_factory=list)
+    in_progress: list[Path] = field(default_factory=list)
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
+
+
+def collect(runs_dir: Path, env: str | None = None, method: str | None = None, sweep: str | None = None) -> Collection:
+    out = Collection()
+    for config_path in sorted(Path(runs_dir).rglob(rundir.CONFIG)):
+        path = config_path.parent
+        sweep_json = path.parent / "sweep.json"
+        sweep_info = None
+        if sweep_json.exists():
+            try:
+                sweep_info = {**json.loads(sweep_json.read_text()), "dir": path.parent.name}
+            except json.JSONDecodeError:
+                out.skipped.append((path, "its sweep.json is corrupt"))
+                continue
+        if sweep and (sweep_info is None or sweep not in (sweep_info["dir"], str(path.parent))):
+            continue
+        try:
+            config = json.loads(config_path.read_text())["config"]
+        except (json.JSONDecodeError, KeyError):
+            out.skipped.append((path, "config.json is corrupt"))
+            continue
+        if {"env", "method", "seed"} - set(config):
+            out.skipped.append((path, "config.json is from another version of ihac (no env/method/seed)"))
+            continue
+        if (env and config["env"].lower() != env.lower()) or (method and config["method"] != method):
+            continue
+        if not (path / rundir.RESULT).exists():
+            out.in_progress.append(path)
+            continue
+        try:
+            result = json.loads((path / rundir.RESULT).read_text())
+            evals = rundir.read_csv(path / rundir.EVAL)
+            metrics = rundir.read_csv(path / rundir.METRICS)
+            if not evals:
+                raise ValueError("eval.csv has no rows")
+            float(evals[-1]["success_rate"])
+        except (json.JSONDecodeError, ValueError, KeyError) as exc:
+            out.skipped.append((path, f"unreadable results ({exc.__class__.__name__}: {exc})"))
+            continue
+        out.finished.append(Run(path, config, result, evals, metrics, sweep_info))
+    return out
+
+
+def paper_table() -> list[dict[str, str]]:
+    text = resources.files("ihac_cli").joinpath("data/paper-tables.csv").read_text()
+    return list(csv.DictReader(text.splitlines()))
+
+
+def _ms(values: list[float], digits: int = 2) -> str:
+    if not values:
+        return ""
+    return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
+
+
+def _final(run: Run, name: str) -> float:
+    return float(run.evals[-1][name])
+
+
+def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
+    groups: dict[Any, list[Run]] = defaultdict(list)
+    for run in runs:
+        groups[key(run)].append(run)
+    return dict(sorted(groups.items(), key=lambda kv: tuple(str(k) for k in (kv[0] if isinstance(kv[0], tuple) else (kv[0],)))))
+
+
+def _metric_row(runs: list[Run]) -> dict[str, str]:
+    return {
+        "seeds": str(len(runs)),
+        "avg_step": _ms([_final(r, "avg_steps") for r in runs], 1),
+        "avg_return": _ms([_final(r, "avg_return") for r in runs]),
+        "avg_success_rate": _ms([_final(r, "success_rate") for r in runs]),
+        "tokens_billed": f"{np.mean([r.result.get('llm', {}).get('billed_tokens', 0) for r in runs]):.3g}",
+        "tokens_requested": f"{np.mean([r.result.get('llm', {}).get('requested_tokens', 0) for r in runs]):.3g}",
+    }
+
+
+def table1(runs: list[Run]) -> list[dict[str, str]]:
+    """Per task × method: ours (mean ± std over seeds) and the paper's figures."""
+    paper: dict[tuple[str, str], dict[str, str]] = defaultdict(dict)
+    for row in paper_table():
+        if row["table"] == "table1":
+            cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
+            paper[(row["task"], row["method"])][row["metric"]] = cell
+    rows = []
+    for (task, method, teacher), group in _group([r for r in runs if not r.sweep], lambda r: r.key).items():
+        label = METHOD_LABEL.get(method, method)
+        p = paper.get((task, label), {})
+        rows.append({"task": task, "method": label, "teacher": teacher, **_metric_row(group),
+                     "paper_avg_step": p.get("avg_steps", ""), "paper_avg_return": p.get("avg_return", ""),
+                     "paper_avg_success_rate": p.get("success_rate", ""), "paper_tokens": p.get("consumed_tokens", "")})
+    return rows
+
+
+def tokens_table(runs: list[Run]) -> list[dict[str, str]]:
+    rows = []
+    for (task, method, teacher), group in _group(
+            runs, lambda r: (r.config["env"], r.config.get("variant") or r.config["method"], r.teacher)).items():
+        led = [r.result.get("llm", {}) for r in group]
+        asked = [x.get("requests", 0) + x.get("cache_hits", 0) for x in led]
+        rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "teacher": teacher,
+                     "seeds": str(len(group)),
+                     "requests": f"{np.mean([x.get('requests', 0) for x in led]):.0f}",
+                     "cache_hit_rate": f"{np.mean([x.get('cache_hits', 0) / a if a else 0 for x, a in zip(led, asked)]):.3f}",
+                     "tokens_billed": f"{np.mean([x.get('billed_tokens', 0) for x in led]):.0f}",
+                     "tokens_requested": f"{np.mean([x.get('requested_tokens', 0) for x in led]):.0f}"})
+    return rows
+
+
+def ablation_table(runs: list[Run]) -> list[dict[str, str]]:
+    from .config import VARIANTS
+
+    ablated = [r for r in runs if r.sweep and r.sweep.get("kind") == "ablate"]
+    groups = _group(ablated, lambda r: (r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"]))
+    return [{"task": task, "variant": variant, **_metric_row(g)} for (task, _, variant), g in groups.items()]
+
+
+def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
+    out: dict[str, list[dict[str, str]]] = {}
+    for run in runs:
+        if run.sweep and run.sweep.get("kind") == "sensitivity":
+            out.setdefault(run.sweep["param"], [])
+    for param in out:
+        fld = SWEEP_FIELD[param]
+        mine = [r for r in runs if r.sweep and r.sweep.get("param") == param]
+        for (task, value), g in _group(mine, lambda r, f=fld: (r.config["env"], r.config[f])).items():
+            out[param].append({"task": task, param: f"{value:g}", **_metric_row(g)})
+    return out
+
+
+def to_markdown(rows: list[dict[str, str]]) -> str:
+    if not rows:
+        return "(no runs)\n"
+    cols = list(rows[0])
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(str(r.get(c, "")) for c in cols) + " |" for r in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_table(out_dir: Path, name: str, rows: list[dict[str, str]]) -> None:
+    buf = io.StringIO()
+    if rows:
+        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+    rundir.atomic_write_bytes(out_dir / f"{name}.csv", buf.getvalue().encode())
+    rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
+
+
+def plot_curves(runs: list[Run], out_dir: Path, group_by: str = "method", name: str = "curves") -> list[Path]:
+    """Success, return and episode length of the evaluations vs iteration and vs env steps,
+    one figure per task, one line per method (mean, band = ± std over seeds), a dashed line
+    at IHAC's IL -> RL switch."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    for task, task_runs in _group(runs, lambda r: r.config["env"]).items():
+        fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+        def label_of(r: Run) -> str:
+            return r.label if group_by == "method" else (r.config.get(group_by) or r.label)
+
+        for label, group in _group(task_runs, label_of).items():
+            for row, x_name in enumerate(("iteration", "env_steps")):
+                for col, (metric, title) in enumerate((("success_rate", "success rate"), ("avg_return", "return"),
+                                                       ("avg_steps", "episode length"))):
+                    n = min(len(r.evals) for r in group)
+                    x = np.array([float(group[0].evals[i][x_name]) for i in range(n)]) if x_name == "iteration" else \
+                        np.mean([[float(r.evals[i][x_name]) for i in range(n)] for r in group], axis=0)
+                    y = np.array([[float(r.evals[i][metric]) for i in range(n)] for r in group])
+                    ax = axes[row, col]
+                    line, = ax.plot(x, y.mean(0), label=label)
+                    ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), alpha=0.2, color=line.get_color())
+                    switch = group[0].result.get("phase_switch_iteration")
+                    if switch and x_name == "iteration":
+                        ax.axvline(switch, linestyle="--", color=line.get_color(), linewidth=1)
+                    ax.set_title(f"{task}: {title}")
+                    ax.set_xlabel(x_name.replace("_", " "))
+        axes[0, 0].legend()
+        fig.tight_layout()
+        path = out_dir / f"{name}-{task}.png"
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80)
+        plt.close(fig)
+        rundir.atomic_write_bytes(path, buf.getvalue())
+        written.append(path)
+    return written
+
+
+def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | None = None,
+          sweep: str | None = None) -> dict[str, Any]:
+    found = collect(runs_dir, env, method, sweep)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    no_sensitivity = [r for r in found.finished if not (r.sweep and r.sweep.get("kind") == "sensitivity")]
+    tables = {"table1": table1(found.finished), "tokens": tokens_table(no_sensitivity),
+              "ablation": ablation_table(found.finished)}
+    for param, rows in sensitivity_tables(found.finished).items():
+        tables[f"sensitivity-{param}"] = rows
+    for name, rows in tables.items():
+        write_table(out_dir, name, rows)
+    plain = [r for r in found.finished if not r.sweep]
+    figures = plot_curves(plain, out_dir) if plain else []
+    ablated = [r for r in found.finished if r.sweep and r.sweep.get("kind") == "ablate"]
+    if ablated:
+        figures += plot_curves(ablated, out_dir, group_by="variant", name="ablation")
+    return {"found": found, "tables": tables, "figures": figures}

@@ -1,0 +1,79 @@
+"""ihac report on small real runs made here: every table's rows and columns, real PNGs,
+in-progress and corrupt runs kept out with a reason."""
+
+import csv
+import json
+
+import pytest
+from typer.testing import CliRunner
+
+from ihac_cli.cli import app
+
+runner = CliRunner()
+TINY = ["--num-envs", "2", "--quiet", "--iterations", "2", "--llm", "oracle", "--set", "trajectories_per_iteration=2",
+        "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5"]
+SWEEP = ["--iterations", "2", "--llm", "oracle", "--set", "num_envs=2", "--set", "trajectories_per_iteration=2",
+         "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    for method in ("ppo", "ihac"):
+        for seed in ("0", "1"):
+            result = runner.invoke(app, ["train", "--env", "SDK", "--method", method, "--seed", seed,
+                                         "--runs-dir", str(root), *TINY])
+            assert result.exit_code == 0, result.output
+    assert runner.invoke(app, ["ablate", "--env", "SDK", "--variant", "Base", "--variant", "NP+NS+IL+TV",
+                               "--seeds", "0", "--runs-dir", str(root), *SWEEP]).exit_code == 0
+    assert runner.invoke(app, ["sensitivity", "--env", "SDK", "--param", "p", "--values", "0.3,0.6", "--seeds", "0",
+                               "--runs-dir", str(root), *SWEEP]).exit_code == 0
+    # An interrupted run and a corrupt one.
+    partial = root / "SimpleDoorKey-ppo-seed7"
+    partial.mkdir()
+    (partial / "config.json").write_text((root / "SimpleDoorKey-ppo-seed0" / "config.json").read_text())
+    broken = root / "broken"
+    broken.mkdir()
+    (broken / "config.json").write_text("{ not json")
+    return root
+
+
+def _csv(path):
+    with path.open() as fh:
+        return list(csv.DictReader(fh))
+
+
+def test_report_writes_every_table_and_figure(runs, tmp_path):
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert "skipped" in result.output and "broken" in result.output and "config.json is corrupt" in result.output
+    assert "in progress, not reported" in result.output and "seed7" in result.output
+    table1 = _csv(tmp_path / "table1.csv")
+    assert [(r["task"], r["method"], r["teacher"], r["seeds"]) for r in table1] == [
+        ("SimpleDoorKey", "IHAC", "oracle", "2"), ("SimpleDoorKey", "PPO", "-", "2")]
+    for col in ("avg_step", "avg_return", "avg_success_rate", "tokens_billed", "tokens_requested",
+                "paper_avg_step", "paper_avg_return", "paper_avg_success_rate", "paper_tokens"):
+        assert col in table1[0]
+    assert table1[0]["paper_avg_step"] == "28.4 ± 9.7" and table1[0]["paper_avg_success_rate"] == "0.97 ± 0.06"
+    assert " ± " in table1[0]["avg_return"]
+    ablation = _csv(tmp_path / "ablation.csv")
+    assert [r["variant"] for r in ablation] == ["Base", "NP+NS+IL+TV"]
+    sens = _csv(tmp_path / "sensitivity-p.csv")
+    assert [r["p"] for r in sens] == ["0.3", "0.6"]
+    tokens = _csv(tmp_path / "tokens.csv")
+    assert {"requests", "cache_hit_rate", "tokens_billed", "tokens_requested"} <= set(tokens[0])
+    assert (tmp_path / "table1.md").read_text().startswith("| task | method | teacher |")
+    for png in ("curves-SimpleDoorKey.png", "ablation-SimpleDoorKey.png"):
+        data = (tmp_path / png).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
+
+
+def test_report_filters_and_no_runs(runs, tmp_path):
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--method", "ppo"])
+    assert result.exit_code == 0
+    assert [r["method"] for r in _csv(tmp_path / "table1.csv")] == ["PPO"]
+    empty = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--env", "KIB"])
+    assert empty.exit_code == 2 and "no finished runs" in empty.output
+    missing = runner.invoke(app, ["report", "--runs", str(tmp_path / "none")])
+    assert missing.exit_code == 2 and "not a directory" in missing.output
+    assert json.loads((runs / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").read_text())["kind"] == "ablate"
