@@ -229,11 +229,13 @@ def report(
 
 
 # --- sweeps ----------------------------------------------------------------------------
-def _sweep_common(kind: str, env: str, runs, description: dict, sweep_dir: Path | None, runs_dir: Path,
-                  iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None, llm: str | None) -> None:
+def _sweep_common(kind: str, env: str | None, runs, description: dict, sweep_dir: Path | None, runs_dir: Path,
+                  iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None, llm: str | None,
+                  executor: str = "local", ray_address: str | None = None, base: dict | None = None) -> None:
     from . import sweep
 
-    base: dict[str, Any] = {"env": get_task(env).name, **parse_overrides(set_ or [])}
+    base = {**(base or {}), **parse_overrides(set_ or [])}
+    base["env"] = get_task(env or base.get("env", "SimpleDoorKey")).name
     if iterations is not None:
         base["iterations"] = iterations
     if llm is not None:
@@ -253,7 +255,8 @@ def _sweep_common(kind: str, env: str, runs, description: dict, sweep_dir: Path 
         return
     target.mkdir(parents=True, exist_ok=True)
     configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
-    outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True))
+    outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True),
+                              executor=executor, ray_address=ray_address)
     failed = [n for n, o in outcome.items() if o.startswith("failed")]
     out.print(f"{kind} sweep {target}: {len(outcome) - len(failed)}/{len(outcome)} runs finished"
               + (f"; failed (rerun to retry): {', '.join(failed)}" if failed else ""))
@@ -265,6 +268,9 @@ SweepDir = Annotated[Path | None, typer.Option("--sweep-dir", help="Sweep direct
 Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local process pool).")]
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
+Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
+RayAddress = Annotated[str | None, typer.Option("--ray-address", envvar="RAY_ADDRESS",
+                                                help="Ray cluster to join [default: start a local instance].")]
 
 
 @app.command()
@@ -277,6 +283,7 @@ def ablate(
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
     llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
+    executor: Executor = "local", ray_address: RayAddress = None,
 ) -> None:
     """The paper's ablation (§4.5): Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV over seeds."""
     from . import sweep
@@ -285,7 +292,7 @@ def ablate(
     runs = sweep.ablation_grid(list(variant or []), seed_list)
     variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: sweep.VARIANTS.index(v))
     _sweep_common("ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
-                  iterations, workers, dry_run, set_, llm)
+                  iterations, workers, dry_run, set_, llm, executor, ray_address)
 
 
 @app.command()
@@ -299,6 +306,7 @@ def sensitivity(
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
     llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
+    executor: Executor = "local", ray_address: RayAddress = None,
 ) -> None:
     """IHAC's sensitivity to p, r = α:(1-α), the λ decay, or teacher noise (paper appendix C)."""
     from . import sweep
@@ -307,7 +315,23 @@ def sensitivity(
     seed_list = sweep.parse_seeds(seeds)
     runs = sweep.sensitivity_grid(param, pairs, seed_list)
     _sweep_common("sensitivity", env, runs, {"param": param, "values": [p for p, _ in pairs], "seeds": seed_list,
-                                             "tag": [param]}, sweep_dir, runs_dir, iterations, workers, dry_run, set_, llm)
+                                             "tag": [param]}, sweep_dir, runs_dir, iterations, workers, dry_run, set_, llm,
+                  executor, ray_address)
+
+
+@app.command("sweep")
+@user_errors
+def sweep_cmd(
+    grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file: base = {...} and grid = {field = [values]}.")],
+    runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
+    set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
+) -> None:
+    """Any grid of config fields, as a resumable sweep (cartesian product of the grid's lists)."""
+    from . import sweep
+
+    name, runs, base = sweep.grid_file(grid)
+    _sweep_common("sweep", None, runs, {"grid": name, "tag": [name]}, sweep_dir, runs_dir, None, workers, dry_run,
+                  set_, None, executor, ray_address, base=base)
 
 
 # --- the LLM teacher -------------------------------------------------------------------

@@ -97,6 +97,11 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
     return out
 
 
+def _grid_study(run: Run) -> bool:
+    """Ablation and sensitivity runs have tables of their own; they stay out of Table 1."""
+    return bool(run.sweep) and run.sweep.get("kind") in ("ablate", "sensitivity")
+
+
 def paper_table() -> list[dict[str, str]]:
     text = resources.files("ihac_cli").joinpath("data/paper-tables.csv").read_text()
     return list(csv.DictReader(text.splitlines()))
@@ -138,7 +143,7 @@ def table1(runs: list[Run]) -> list[dict[str, str]]:
             cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
             paper[(row["task"], row["method"])][row["metric"]] = cell
     rows = []
-    for (task, method, teacher), group in _group([r for r in runs if not r.sweep], lambda r: r.key).items():
+    for (task, method, teacher), group in _group([r for r in runs if not _grid_study(r)], lambda r: r.key).items():
         label = METHOD_LABEL.get(method, method)
         p = paper.get((task, label), {})
         rows.append({"task": task, "method": label, "teacher": teacher, **_metric_row(group),
@@ -255,7 +260,7 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
         tables[f"sensitivity-{param}"] = rows
     for name, rows in tables.items():
         write_table(out_dir, name, rows)
-    plain = [r for r in found.finished if not r.sweep]
+    plain = [r for r in found.finished if not _grid_study(r)]
     figures = plot_curves(plain, out_dir) if plain else []
     ablated = [r for r in found.finished if r.sweep and r.sweep.get("kind") == "ablate"]
     if ablated:

@@ -5,6 +5,7 @@ ones resumed, failed ones reported (and retried on the next invocation)."""
 from __future__ import annotations
 
 import json
+import os
 import traceback
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass
@@ -139,10 +140,77 @@ def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[str, 
         return name, f"failed: {exc.__class__.__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
 
 
-def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int, echo=print) -> dict[str, str]:
+def grid_file(path: Path) -> tuple[str, list[SweepRun], dict[str, Any]]:
+    """A general grid: JSON or TOML with ``base`` (config fields for every run) and ``grid``
+    (field -> list of values; the runs are their cartesian product). Returns (name, runs, base)."""
+    import itertools
+
+    from .llm.prompts import tomllib
+
+    path = Path(path)
+    if not path.exists():
+        raise UserError(f"grid file {path} does not exist")
+    try:
+        data = tomllib.loads(path.read_text()) if path.suffix == ".toml" else json.loads(path.read_text())
+        base, grid = dict(data.get("base", {})), dict(data["grid"])
+        if not grid or not all(isinstance(v, list) and v for v in grid.values()):
+            raise ValueError("every grid entry must be a non-empty list")
+    except (ValueError, KeyError, TypeError) as exc:
+        raise UserError(f"grid file {path} is malformed ({exc}); expected base = {{...}} and grid = {{field = [values]}}") from None
+    runs = []
+    for combo in itertools.product(*grid.values()):
+        overrides = dict(zip(grid, combo))
+        runs.append(SweepRun("-".join(f"{k}={v}" for k, v in overrides.items()), overrides))
+    return data.get("name", path.stem), runs, base
+
+
+def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[str, str]:
+    try:
+        import ray
+    except ImportError:
+        raise UserError("--executor ray needs Ray: pip install 'ihac-cli[ray]'") from None
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"address": address} if address else {
+            "num_cpus": os.cpu_count(), "include_dashboard": False, "_node_ip_address": "127.0.0.1"}
+        try:
+            ray.init(log_to_driver=False, **kwargs)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            raise UserError(f"cannot reach the Ray cluster at {address or 'a new local instance'}: {exc}; "
+                            "check --ray-address") from None
+    # One CPU per run, as each run trains single-threaded; the run writes its own directory
+    # (on a multi-machine cluster the sweep directory must be on shared storage).
+    remote = ray.remote(num_cpus=1, max_retries=0)(_run_one)
+    pending = {remote.remote(str(sweep_dir), run.name, cfg.to_dict()): run.name for run, cfg in todo}
+    outcome = {}
+    try:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                name = pending.pop(ref)
+                try:
+                    outcome[name] = ray.get(ref)[1]
+                except Exception as exc:  # a worker died: reported, retried next time
+                    outcome[name] = f"failed: {exc.__class__.__name__}"
+                echo(f"  {name}: {outcome[name]}")
+    finally:
+        if started:
+            ray.shutdown()
+    return outcome
+
+
+def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int, echo=print,
+              executor: str = "local", ray_address: str | None = None) -> dict[str, str]:
     todo = [(r, c) for r, c in zip(runs, configs) if status(Path(sweep_dir) / r.name) != "finished"]
     outcome = {r.name: "skipped (finished)" for r in runs if status(Path(sweep_dir) / r.name) == "finished"}
-    echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run on {workers} worker(s)")
+    where = "Ray" if executor == "ray" else f"{workers} worker(s)"
+    echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run on {where}")
+    if executor == "ray":
+        outcome.update(_run_on_ray(Path(sweep_dir), todo, ray_address, echo))
+        return outcome
+    if executor != "local":
+        raise UserError(f"unknown --executor {executor!r}; valid: local, ray")
     if workers <= 1:
         for run, cfg in todo:
             name, result = _run_one(str(sweep_dir), run.name, cfg.to_dict())

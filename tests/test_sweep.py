@@ -78,3 +78,36 @@ def test_sensitivity_sweep_and_a_changed_grid_is_refused(tmp_path):
 def test_bad_sweep_input_is_a_one_line_error(tmp_path, args, needle):
     result = runner.invoke(app, [*args, "--runs-dir", str(tmp_path), "--dry-run"])
     assert result.exit_code == 2 and needle in result.output and len(result.output.strip().splitlines()) == 1
+
+
+def _rows(run):
+    from ihac_cli.trainer import TIMING_COLUMNS
+
+    with (run / "metrics.csv").open() as fh:
+        import csv
+        return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(fh)]
+
+
+def test_a_grid_on_a_local_ray_instance_gives_the_same_runs_as_the_process_pool(tmp_path):
+    grid = tmp_path / "grid.toml"
+    grid.write_text('name = "tiny"\n[base]\nenv = "SDK"\niterations = 2\nllm_backend = "oracle"\nnum_envs = 2\n'
+                    'trajectories_per_iteration = 2\neval_every = 1\neval_episodes = 1\npretrain_fraction = 0.5\n'
+                    '[grid]\nmethod = ["ppo", "ihac"]\nseed = [0]\n')
+    local = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "local"), "--workers", "2"])
+    assert local.exit_code == 0, local.output
+    on_ray = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "ray"), "--executor", "ray"])
+    assert on_ray.exit_code == 0, on_ray.output
+    names = sorted(p.name for p in (tmp_path / "local").iterdir() if p.is_dir())
+    assert names == ["method=ihac-seed=0", "method=ppo-seed=0"]
+    assert names == sorted(p.name for p in (tmp_path / "ray").iterdir() if p.is_dir())
+    for name in names:
+        assert _rows(tmp_path / "local" / name) == _rows(tmp_path / "ray" / name)
+    again = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "ray"), "--executor", "ray"])
+    assert again.exit_code == 0 and "2 finished, 0 to run" in " ".join(again.output.split())
+
+
+def test_a_malformed_grid_file_is_a_clear_error(tmp_path):
+    bad = tmp_path / "g.json"
+    bad.write_text('{"grid": {"seed": []}}')
+    result = runner.invoke(app, ["sweep", "--grid", str(bad)])
+    assert result.exit_code == 2 and "malformed" in result.output
