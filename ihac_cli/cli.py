@@ -29,6 +29,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts say "[default: ...]" literally
 )
 out = Console()
 err = Console(stderr=True)
@@ -336,7 +337,7 @@ def sweep_cmd(
 
 # --- the LLM teacher -------------------------------------------------------------------
 llm_app = typer.Typer(help="Ask the LLM teacher, inspect its cache, measure it against the expert.",
-                      no_args_is_help=True)
+                      no_args_is_help=True, rich_markup_mode=None)
 app.add_typer(llm_app, name="llm")
 
 
