@@ -78,7 +78,7 @@ def main() -> None:
     print(f"teacher {args.teacher}, {args.iterations} iterations (means over seeds; final = last evaluation), seeds {seeds}; env steps to eval success >= "
           f"{args.threshold} ({args.eval_episodes} held-out episodes every {args.eval_every} iterations)")
     print(f"{'task':14} {'method':10} {'steps to 0.9 (per seed)':26} {'success':>8} {'avg steps':>9} {'return':>7} "
-          f"{'teacher queries':>15} {'tokens billed':>14} {'requested':>13}")
+          f"{'requests sent':>15} {'tokens billed':>14} {'requested':>13}")
     for env in envs:
         for method in methods:
             s = [summarise(run_dir(args, env, method, seed), args.threshold) for seed in seeds]
