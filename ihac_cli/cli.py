@@ -270,6 +270,7 @@ Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local proce
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
 Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
+SweepLLM = Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")]
 RayAddress = Annotated[str | None, typer.Option("--ray-address", envvar="RAY_ADDRESS",
                                                 help="Ray cluster to join [default: start a local instance].")]
 
@@ -283,8 +284,7 @@ def ablate(
     iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
-    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
-    executor: Executor = "local", ray_address: RayAddress = None,
+    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None,
 ) -> None:
     """The paper's ablation (§4.5): Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV over seeds."""
     from . import sweep
@@ -306,8 +306,7 @@ def sensitivity(
     iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
-    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")] = None,
-    executor: Executor = "local", ray_address: RayAddress = None,
+    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None,
 ) -> None:
     """IHAC's sensitivity to p, r = α:(1-α), the λ decay, or teacher noise (paper appendix C)."""
     from . import sweep

@@ -36,7 +36,7 @@ from .evaluate import policy_chooser, run_episodes
 from .llm.cache import default_cache_dir
 from .llm.gateway import Gateway, LLMSettings
 from .llm.ledger import COLUMNS as LEDGER_COLUMNS
-from .llm.ledger import LedgerRow
+from .llm.ledger import Ledger, LedgerRow
 
 METRIC_COLUMNS = [
     "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
@@ -156,7 +156,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                                    train_value=cfg.switches.il == "policy+value")
             else:
                 losses = algo.update(ks)
-            led = teacher.gateway.ledger.close_iteration() if teacher is not None else LedgerRow().__dict__ | {"billed_tokens": 0}
+            led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()
             dt = time.perf_counter() - start
@@ -204,7 +204,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
         "teacher": teacher.gateway.name if teacher is not None else None,
-        "llm": prog.ledger or (LedgerRow().__dict__ | {"billed_tokens": 0}),
+        "llm": prog.ledger or Ledger().totals(),
         "train_steps_per_second": prog.env_steps / prog.elapsed if prog.elapsed else None,
     }
     rundir.atomic_write_json(run_dir / rundir.RESULT, result)

@@ -5,9 +5,8 @@ Encoders (``TrainConfig.encoder``), both parameter-free functions of the full me
 
 - ``ego`` (default): the map re-centred on the agent and turned to its heading
   ((2W-1) x (2H-1) cells, nothing dropped), ids / 10. "Key just ahead" is then the same
-  input wherever the agent stands. On SimpleDoorKey with entropy 0.01 this encoder took
-  PPO to 0.9 eval success in ~0.5M env steps, where ``flat`` showed no progress after
-  1.5M (benchmarks/learning.py reproduces the figures).
+  input wherever the agent stands. With it PPO learns SimpleDoorKey at the paper's
+  hyperparameters (README, "PPO learns SimpleDoorKey"; ``benchmarks/learning.py``).
 - ``flat``: the map in absolute coordinates, ids / 10; the MLP must learn every position
   separately.
 """

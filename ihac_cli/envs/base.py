@@ -44,11 +44,11 @@ class Task:
     options: Callable[[np.ndarray], list[Option]]
     action_net: Callable[[Option, np.ndarray], np.ndarray]
     expert: Callable[[np.ndarray], Option]
-    action_names: tuple[str, ...]
-    max_steps: int
     #: The option labels offered for a Trans text (for asking the teacher about a typed-in
     #: state, ``ihac llm ask``): the same labels ``options`` gives for such a state.
-    text_options: Callable[[str], list[str]] = lambda text: ["explore"]
+    text_options: Callable[[str], list[str]]
+    action_names: tuple[str, ...]
+    max_steps: int
     aliases: tuple[str, ...] = ()
     description: str = ""
     #: Extra per-task overrides on top of the family's preset from the paper's tables.
