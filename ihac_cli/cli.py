@@ -214,6 +214,8 @@ def report(
         err.print(f"skipped {path}: {why}", markup=False, soft_wrap=True)
     for path in found.in_progress:
         err.print(f"in progress, not reported: {path}", markup=False, soft_wrap=True)
+    for note in found.notes:
+        err.print(f"note: {note}", markup=False, soft_wrap=True)
     if not found.finished:
         raise UserError(f"no finished runs under {runs}" + (" matching the filters" if env or method or sweep else "")
                         + "; train some with 'ihac train'")

@@ -1,9 +1,11 @@
 """runs/ -> the paper's tables (CSV + Markdown) and curves (PNG), beside the paper's figures.
 
 A run counts when it has a result.json; runs still in progress are listed, not mixed in;
-unreadable ones are skipped with the reason. Runs are grouped by (task, method) for Table 1
-and the curves, by variant for the ablation table (runs inside ``ablate`` sweeps) and by the
-swept value for the sensitivity tables.
+unreadable ones, and ones whose config another version of ihac wrote, are skipped with the
+reason. Runs are grouped by (task, method) for each family's results table (MiniGrid's is the
+paper's Table 1; the columns are what the family registers as ``REPORT_TABLE``) and the curves,
+by variant for the ablation table (runs inside ``ablate`` sweeps) and by the swept value for
+the sensitivity tables.
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from typing import Any
 import numpy as np
 
 from . import rundir
+from .envs.base import ReportColumn, ReportTable
+from .errors import UserError
 
 METHOD_LABEL = {"ihac": "IHAC", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
@@ -32,6 +36,7 @@ class Run:
     result: dict[str, Any]
     evals: list[dict[str, str]]
     metrics: list[dict[str, str]]
+    table: ReportTable
     sweep: dict[str, Any] | None = None
 
     @property
@@ -54,10 +59,30 @@ class Collection:
     finished: list[Run] = field(default_factory=list)
     in_progress: list[Path] = field(default_factory=list)
     skipped: list[tuple[Path, str]] = field(default_factory=list)
+    #: Things worth knowing that do not keep a run out (e.g. runs of several ihac versions).
+    notes: list[str] = field(default_factory=list)
+
+
+def _schema_mismatch(config: dict[str, Any]) -> str:
+    """Why a run's config cannot be grouped with this version's runs ('' when it can)."""
+    from dataclasses import fields
+
+    from .config import TrainConfig
+
+    known = {f.name for f in fields(TrainConfig)}
+    missing, unknown = sorted(known - set(config)), sorted(set(config) - known)
+    if not (missing or unknown):
+        return ""
+    parts = ([f"lacks {', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}"] if missing else []) + \
+        ([f"has unknown {', '.join(unknown[:4])}{' ...' if len(unknown) > 4 else ''}"] if unknown else [])
+    return "; ".join(parts)
 
 
 def collect(runs_dir: Path, env: str | None = None, method: str | None = None, sweep: str | None = None) -> Collection:
+    from .envs import get_task, report_table
+
     out = Collection()
+    versions: dict[str, list[Path]] = {}
     for config_path in sorted(Path(runs_dir).rglob(rundir.CONFIG)):
         path = config_path.parent
         sweep_json = path.parent / "sweep.json"
@@ -71,12 +96,24 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         if sweep and (sweep_info is None or sweep not in (sweep_info["dir"], str(path.parent))):
             continue
         try:
-            config = json.loads(config_path.read_text())["config"]
-        except (json.JSONDecodeError, KeyError):
+            meta = json.loads(config_path.read_text())
+            config = meta["config"]
+        except (json.JSONDecodeError, KeyError, TypeError):
             out.skipped.append((path, "config.json is corrupt"))
             continue
+        written_by = (meta.get("versions") or {}).get("ihac-cli", "an unknown version")
         if {"env", "method", "seed"} - set(config):
-            out.skipped.append((path, "config.json is from another version of ihac (no env/method/seed)"))
+            out.skipped.append((path, f"config.json is from another version of ihac ({written_by}; no env/method/seed)"))
+            continue
+        mismatch = _schema_mismatch(config)
+        if mismatch:
+            out.skipped.append((path, f"config.json was written by ihac-cli {written_by} with another config schema "
+                                      f"({mismatch}); report it with that version or rerun it"))
+            continue
+        try:
+            table = report_table(get_task(config["env"]).family)
+        except UserError:
+            out.skipped.append((path, f"its env {config['env']!r} is unknown to this version of ihac"))
             continue
         if (env and config["env"].lower() != env.lower()) or (method and config["method"] != method):
             continue
@@ -93,7 +130,12 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         except (json.JSONDecodeError, ValueError, KeyError) as exc:
             out.skipped.append((path, f"unreadable results ({exc.__class__.__name__}: {exc})"))
             continue
-        out.finished.append(Run(path, config, result, evals, metrics, sweep_info))
+        out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))
+        versions.setdefault(written_by, []).append(path)
+    if len(versions) > 1:
+        out.notes.append("finished runs were written by several ihac-cli versions ("
+                         + ", ".join(f"{v}: {len(p)} runs" for v, p in sorted(versions.items()))
+                         + "); they share one config schema, so they are grouped together")
     return out
 
 
@@ -124,32 +166,35 @@ def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
     return dict(sorted(groups.items(), key=lambda kv: tuple(str(k) for k in (kv[0] if isinstance(kv[0], tuple) else (kv[0],)))))
 
 
-def _metric_row(runs: list[Run]) -> dict[str, str]:
-    return {
-        "seeds": str(len(runs)),
-        "avg_step": _ms([_final(r, "avg_steps") for r in runs], 1),
-        "avg_return": _ms([_final(r, "avg_return") for r in runs]),
-        "avg_success_rate": _ms([_final(r, "success_rate") for r in runs]),
-        "tokens_billed": f"{np.mean([r.result.get('llm', {}).get('billed_tokens', 0) for r in runs]):.3g}",
-        "tokens_requested": f"{np.mean([r.result.get('llm', {}).get('requested_tokens', 0) for r in runs]):.3g}",
-    }
+def _metric_row(runs: list[Run], columns: tuple[ReportColumn, ...]) -> dict[str, str]:
+    row = {"seeds": str(len(runs))}
+    for col in columns:
+        values = [_final(r, col.eval_field) for r in runs if col.eval_field in r.evals[-1]]
+        row[col.name] = _ms(values, col.digits)
+    row["tokens_billed"] = f"{np.mean([r.result.get('llm', {}).get('billed_tokens', 0) for r in runs]):.3g}"
+    row["tokens_requested"] = f"{np.mean([r.result.get('llm', {}).get('requested_tokens', 0) for r in runs]):.3g}"
+    return row
 
 
-def table1(runs: list[Run]) -> list[dict[str, str]]:
-    """Per task × method: ours (mean ± std over seeds) and the paper's figures."""
-    paper: dict[tuple[str, str], dict[str, str]] = defaultdict(dict)
+def results_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
+    """One table per family (MiniGrid's is the paper's Table 1): per task × method × teacher,
+    ours (mean ± std over seeds of the final evaluations) and the paper's figures."""
+    paper: dict[tuple[str, str, str], dict[str, str]] = defaultdict(dict)
     for row in paper_table():
-        if row["table"] == "table1":
-            cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
-            paper[(row["task"], row["method"])][row["metric"]] = cell
-    rows = []
-    for (task, method, teacher), group in _group([r for r in runs if not _grid_study(r)], lambda r: r.key).items():
-        label = METHOD_LABEL.get(method, method)
-        p = paper.get((task, label), {})
-        rows.append({"task": task, "method": label, "teacher": teacher, **_metric_row(group),
-                     "paper_avg_step": p.get("avg_steps", ""), "paper_avg_return": p.get("avg_return", ""),
-                     "paper_avg_success_rate": p.get("success_rate", ""), "paper_tokens": p.get("consumed_tokens", "")})
-    return rows
+        cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
+        paper[(row["table"], row["task"], row["method"])][row["metric"]] = cell
+    out: dict[str, list[dict[str, str]]] = {}
+    plain = [r for r in runs if not _grid_study(r)]
+    for table, family_runs in _group(plain, lambda r: r.table.name).items():
+        columns = family_runs[0].table.columns
+        rows = out.setdefault(table, [])
+        for (task, method, teacher), group in _group(family_runs, lambda r: r.key).items():
+            label = METHOD_LABEL.get(method, method)
+            p = paper.get((table, task, label), {})
+            rows.append({"task": task, "method": label, "teacher": teacher, **_metric_row(group, columns),
+                         **{f"paper_{c.name}": p.get(c.paper_metric, "") for c in columns},
+                         "paper_tokens": p.get("consumed_tokens", "")})
+    return out
 
 
 def tokens_table(runs: list[Run]) -> list[dict[str, str]]:
@@ -172,7 +217,8 @@ def ablation_table(runs: list[Run]) -> list[dict[str, str]]:
 
     ablated = [r for r in runs if r.sweep and r.sweep.get("kind") == "ablate"]
     groups = _group(ablated, lambda r: (r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"]))
-    return [{"task": task, "variant": variant, **_metric_row(g)} for (task, _, variant), g in groups.items()]
+    return [{"task": task, "variant": variant, **_metric_row(g, g[0].table.columns)}
+            for (task, _, variant), g in groups.items()]
 
 
 def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
@@ -184,7 +230,7 @@ def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
         fld = SWEEP_FIELD[param]
         mine = [r for r in runs if r.sweep and r.sweep.get("param") == param]
         for (task, value), g in _group(mine, lambda r, f=fld: (r.config["env"], r.config[f])).items():
-            out[param].append({"task": task, param: f"{value:g}", **_metric_row(g)})
+            out[param].append({"task": task, param: f"{value:g}", **_metric_row(g, g[0].table.columns)})
     return out
 
 
@@ -254,7 +300,7 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
     found = collect(runs_dir, env, method, sweep)
     out_dir.mkdir(parents=True, exist_ok=True)
     no_sensitivity = [r for r in found.finished if not (r.sweep and r.sweep.get("kind") == "sensitivity")]
-    tables = {"table1": table1(found.finished), "tokens": tokens_table(no_sensitivity),
+    tables = {**results_tables(found.finished), "tokens": tokens_table(no_sensitivity),
               "ablation": ablation_table(found.finished)}
     for param, rows in sensitivity_tables(found.finished).items():
         tables[f"sensitivity-{param}"] = rows

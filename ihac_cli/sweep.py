@@ -100,7 +100,11 @@ def sensitivity_grid(param: str, values: list[tuple[str, float]], seeds: list[in
 
 def prepare(sweep_dir: Path, description: dict[str, Any], runs: list[SweepRun], base: dict[str, Any]) -> list:
     """Validate every run's config up front (a bad value fails before anything runs) and
-    write or check sweep.json; returns the resolved configs."""
+    write or check sweep.json; returns the resolved configs.
+
+    A sweep directory may grow (more seeds, another value or variant: its runs are added to
+    sweep.json) but never change: another base config, kind or swept parameter, or a run
+    name standing for other overrides, is refused."""
     configs = [resolve_config(**{**base, **run.overrides}) for run in runs]
     grid = {**description, "base": base, "runs": [asdict(r) for r in runs]}
     path = Path(sweep_dir) / "sweep.json"
@@ -109,11 +113,35 @@ def prepare(sweep_dir: Path, description: dict[str, Any], runs: list[SweepRun], 
             old = json.loads(path.read_text())
         except json.JSONDecodeError:
             raise UserError(f"{path} is corrupt; move the sweep directory away or pick another --sweep-dir") from None
-        if {k: old.get(k) for k in grid} != grid:
-            raise UserError(f"{sweep_dir} holds a different sweep; pick another --sweep-dir to run this grid")
+        merged = _grown(old, grid)
+        if merged is None:
+            raise UserError(f"{sweep_dir} holds a different sweep (another base config or grid); "
+                            "pick another --sweep-dir to run this grid")
+        if merged != {k: old.get(k) for k in merged}:
+            rundir.atomic_write_json(path, {**merged, "created": old.get("created"),
+                                            "grown": datetime.now(timezone.utc).isoformat(timespec="seconds")})
     else:
         rundir.atomic_write_json(path, {**grid, "created": datetime.now(timezone.utc).isoformat(timespec="seconds")})
     return configs
+
+
+def _grown(old: dict[str, Any], new: dict[str, Any]) -> dict[str, Any] | None:
+    """The union of two grids when ``new`` only adds to ``old``; None when they conflict."""
+    merged: dict[str, Any] = {}
+    for key, value in new.items():
+        before = old.get(key)
+        if key == "runs":
+            known = {r["name"]: r["overrides"] for r in before or []}
+            if any(known.get(r["name"], r["overrides"]) != r["overrides"] for r in value):
+                return None
+            merged[key] = list(before or []) + [r for r in value if r["name"] not in known]
+        elif isinstance(value, list) and isinstance(before, list):
+            merged[key] = before + [v for v in value if v not in before]
+        elif value != before:
+            return None
+        else:
+            merged[key] = value
+    return merged
 
 
 def status(run_dir: Path) -> str:

@@ -77,3 +77,53 @@ def test_report_filters_and_no_runs(runs, tmp_path):
     missing = runner.invoke(app, ["report", "--runs", str(tmp_path / "none")])
     assert missing.exit_code == 2 and "not a directory" in missing.output
     assert json.loads((runs / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").read_text())["kind"] == "ablate"
+
+
+def test_a_family_table_needs_only_its_columns_registered(runs, tmp_path, monkeypatch):
+    import ihac_cli.envs as envs
+    from ihac_cli.envs.base import ReportColumn, ReportTable
+
+    table = ReportTable("extra", (ReportColumn("episodes", "episodes", digits=0),
+                                  ReportColumn("avg_success_rate", "success_rate", "success_rate")))
+    monkeypatch.setattr(envs, "report_table", lambda family: table)
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    rows = _csv(tmp_path / "extra.csv")
+    assert list(rows[0]) == ["task", "method", "teacher", "seeds", "episodes", "avg_success_rate", "tokens_billed",
+                             "tokens_requested", "paper_episodes", "paper_avg_success_rate", "paper_tokens"]
+    assert [r["method"] for r in rows] == ["IHAC", "PPO"] and " ± " in rows[0]["episodes"]
+    assert not (tmp_path / "table1.csv").exists()
+    assert "episodes" in _csv(tmp_path / "ablation.csv")[0]
+
+
+def test_runs_of_other_versions_are_skipped_with_the_reason_or_noted(runs, tmp_path):
+    import shutil
+
+    root = tmp_path / "mixed"
+    for name in ("SimpleDoorKey-ppo-seed0", "SimpleDoorKey-ppo-seed1", "SimpleDoorKey-ihac-seed0"):
+        shutil.copytree(runs / name, root / name)
+
+    def rewrite(name, edit):
+        path = root / name / "config.json"
+        meta = json.loads(path.read_text())
+        edit(meta)
+        path.write_text(json.dumps(meta))
+
+    def older(meta):  # an older ihac: a field this version has is missing
+        meta["versions"]["ihac-cli"] = "0.0.9"
+        del meta["config"]["encoder"]
+
+    def newer(meta):  # same schema, another version string: kept, with a note
+        meta["versions"]["ihac-cli"] = "0.1.1"
+
+    rewrite("SimpleDoorKey-ppo-seed0", older)
+    rewrite("SimpleDoorKey-ppo-seed1", newer)
+    shutil.copytree(root / "SimpleDoorKey-ihac-seed0", root / "LavaCross-ihac-seed0")
+    rewrite("LavaCross-ihac-seed0", lambda meta: meta["config"].update(env="LavaCross"))
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "ppo-seed0: config.json was written by ihac-cli 0.0.9 with another config schema (lacks encoder)" in text
+    assert "LavaCross-ihac-seed0: its env 'LavaCross' is unknown to this version of ihac" in text
+    assert "note: finished runs were written by several ihac-cli versions" in text and "0.1.1: 1 runs" in text
+    assert [(r["method"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")] == [("IHAC", "1"), ("PPO", "1")]

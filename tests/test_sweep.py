@@ -57,7 +57,7 @@ def test_ablate_runs_the_grid_and_resumes_without_rerunning_finished_runs(tmp_pa
     assert (sw / "Base-seed1" / "result.json").exists()
 
 
-def test_sensitivity_sweep_and_a_changed_grid_is_refused(tmp_path):
+def test_a_sensitivity_sweep_grows_but_a_changed_base_is_refused(tmp_path):
     args = ["sensitivity", "--env", "SDK", "--param", "r", "--values", "1:3,3:1", "--seeds", "0",
             "--sweep-dir", str(tmp_path / "sens"), *TINY]
     result = runner.invoke(app, args)
@@ -65,7 +65,16 @@ def test_sensitivity_sweep_and_a_changed_grid_is_refused(tmp_path):
     alphas = sorted(json.loads((p / "config.json").read_text())["config"]["alpha"]
                     for p in (tmp_path / "sens").iterdir() if p.is_dir())
     assert alphas == [0.25, 0.75]
-    changed = runner.invoke(app, [*args[:6], "1:1", *args[7:]])
+    # Adding a value grows the sweep: only the new runs train, sweep.json lists the union.
+    grown = runner.invoke(app, [*args[:6], "1:1,3:1", *args[7:]])
+    assert grown.exit_code == 0, grown.output
+    assert "2 runs in" in grown.output and "1 finished, 1 to run" in " ".join(grown.output.split())
+    grid = json.loads((tmp_path / "sens" / "sweep.json").read_text())
+    assert grid["values"] == ["1:3", "3:1", "1:1"] and len(grid["runs"]) == 3
+    assert sorted(p.name for p in (tmp_path / "sens").iterdir() if p.is_dir()) == [
+        "r=1-1-seed0", "r=1-3-seed0", "r=3-1-seed0"]
+    # Another base config (here the iterations) is another sweep: refused.
+    changed = runner.invoke(app, [*args[:-len(TINY)], "--iterations", "3", *TINY[2:]])
     assert changed.exit_code == 2 and "different sweep" in changed.output
 
 

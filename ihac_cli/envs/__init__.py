@@ -1,4 +1,5 @@
-"""Task registry. Every subpackage of ``ihac_cli.envs`` is an env family exposing ``TASKS``."""
+"""Task registry. Every subpackage of ``ihac_cli.envs`` is an env family exposing ``TASKS``
+(and, for ``ihac report``, optionally ``REPORT_TABLE``)."""
 
 from __future__ import annotations
 
@@ -7,15 +8,16 @@ import pkgutil
 from functools import lru_cache
 
 from ..errors import UserError
-from .base import Option, Task
+from .base import STANDARD_COLUMNS, Option, ReportTable, Task
 
-__all__ = ["Option", "Task", "all_tasks", "get_task", "task_names"]
+__all__ = ["Option", "ReportTable", "Task", "all_tasks", "get_task", "report_table", "task_names"]
 
 
 @lru_cache(maxsize=1)
-def _registry() -> tuple[dict[str, Task], dict[str, str]]:
+def _registry() -> tuple[dict[str, Task], dict[str, str], dict[str, ReportTable]]:
     tasks: dict[str, Task] = {}
     aliases: dict[str, str] = {}
+    tables: dict[str, ReportTable] = {}
     for info in pkgutil.iter_modules(__path__):
         if not info.ispkg:
             continue
@@ -27,7 +29,15 @@ def _registry() -> tuple[dict[str, Task], dict[str, str]]:
         default = getattr(family, "FAMILY_DEFAULT", None)
         if default:
             aliases.setdefault(family.FAMILY.lower(), default)
-    return tasks, aliases
+        if getattr(family, "REPORT_TABLE", None) is not None:
+            tables[family.FAMILY] = family.REPORT_TABLE
+    return tasks, aliases, tables
+
+
+def report_table(family: str) -> ReportTable:
+    """The family's results table for ``ihac report`` (the standard columns, named after the
+    family, where it registers none)."""
+    return _registry()[2].get(family) or ReportTable(family, STANDARD_COLUMNS)
 
 
 def all_tasks() -> list[Task]:
@@ -40,7 +50,7 @@ def task_names() -> list[str]:
 
 def get_task(name: str) -> Task:
     """Resolve a task by name, abbreviation or family alias, case-insensitively."""
-    tasks, aliases = _registry()
+    tasks, aliases, _ = _registry()
     key = aliases.get(str(name).strip().lower())
     if key is None:
         names = ", ".join(f"{t.name} ({'/'.join(t.aliases)})" if t.aliases else t.name for t in tasks.values())

@@ -29,6 +29,35 @@ class Option:
 
 
 @dataclass(frozen=True)
+class ReportColumn:
+    """One column of a family's results table in ``ihac report``: mean ± std over seeds of an
+    ``eval.csv`` field at the run's last evaluation, beside the paper's figure for
+    ``paper_metric`` (a metric name of the family's rows in ``data/paper-tables.csv``)."""
+
+    name: str
+    eval_field: str
+    paper_metric: str = ""
+    digits: int = 2
+
+
+@dataclass(frozen=True)
+class ReportTable:
+    """A family's results table: ``name`` is its file name in the report and the ``table``
+    key of its rows in ``data/paper-tables.csv``. A family registers it as ``REPORT_TABLE``."""
+
+    name: str
+    columns: tuple[ReportColumn, ...]
+
+
+#: What every evaluation records, whatever the family (a family without its own table gets these).
+STANDARD_COLUMNS = (
+    ReportColumn("avg_step", "avg_steps", "avg_steps", 1),
+    ReportColumn("avg_return", "avg_return", "avg_return"),
+    ReportColumn("avg_success_rate", "success_rate", "success_rate"),
+)
+
+
+@dataclass(frozen=True)
 class Task:
     """One task: env factory, Trans, options, ActionNet, expert, success test and preset.
 

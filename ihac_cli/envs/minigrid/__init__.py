@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from ..base import Task
+from ..base import STANDARD_COLUMNS, ReportTable, Task
 from . import skills
 from .rooms import ACTION_NAMES, KeyInBoxEnv, RandomBoxKeyEnv, SimpleDoorKeyEnv, TwoDoorKeyEnv
 
 FAMILY = "minigrid"
 #: The family's name also selects this task (``--env minigrid``).
 FAMILY_DEFAULT = "SimpleDoorKey"
+#: The paper's Table 1: Avg. Step, Avg. Return, Avg. Success Rate (plus tokens, for every family).
+REPORT_TABLE = ReportTable("table1", STANDARD_COLUMNS)
 
 _SPECS = [
     # name, env class, aliases, max steps, description
