@@ -120,3 +120,33 @@ def test_a_malformed_grid_file_is_a_clear_error(tmp_path):
     bad.write_text('{"grid": {"seed": []}}')
     result = runner.invoke(app, ["sweep", "--grid", str(bad)])
     assert result.exit_code == 2 and "malformed" in result.output
+
+
+def test_a_sweep_killed_mid_run_resumes_where_it_stopped(tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sw = tmp_path / "sw"
+    args = ["ablate", "--env", "SDK", "--variant", "Base", "--seeds", "0-2", "--sweep-dir", str(sw),
+            "--iterations", "30", "--llm", "oracle", "--set", "num_envs=2", "--set", "trajectories_per_iteration=2",
+            "--set", "eval_every=10", "--set", "eval_episodes=1", "--set", "checkpoint_every=2"]
+    proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    second = sw / "Base-seed1" / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (second.exists() and len(second.read_text().splitlines()) > 5):
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (sw / "Base-seed0" / "result.json").exists() and not (sw / "Base-seed1" / "result.json").exists()
+    kept = _mtimes(sw / "Base-seed0")
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert "1 finished, 2 to run" in " ".join(again.output.split())
+    assert _mtimes(sw / "Base-seed0") == kept
+    for seed in (1, 2):
+        rows = _rows(sw / f"Base-seed{seed}")
+        assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
