@@ -207,10 +207,11 @@ def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise UserError(f"cannot reach the Ray cluster at {address or 'a new local instance'}: {exc}; "
                             "check --ray-address") from None
-    # One CPU per run, as each run trains single-threaded; the run writes its own directory
-    # (on a multi-machine cluster the sweep directory must be on shared storage).
-    remote = ray.remote(num_cpus=1, max_retries=0)(_run_one)
-    pending = {remote.remote(str(sweep_dir), run.name, cfg.to_dict()): run.name for run, cfg in todo}
+    # Each run asks for the CPUs it trains on (torch_threads, 1 by default); the run writes its
+    # own directory (on a multi-machine cluster the sweep directory must be on shared storage).
+    remote = ray.remote(max_retries=0)(_run_one)
+    pending = {remote.options(num_cpus=cfg.torch_threads).remote(str(sweep_dir), run.name, cfg.to_dict()): run.name
+               for run, cfg in todo}
     outcome = {}
     try:
         while pending:
