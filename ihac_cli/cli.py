@@ -243,17 +243,21 @@ def _sweep_common(kind: str, env: str | None, runs, description: dict, sweep_dir
         base["iterations"] = iterations
     if llm is not None:
         base["llm_backend"] = llm
-    target = sweep_dir or runs_dir / "sweeps" / "-".join([kind, base["env"], *description.get("tag", [])])
+    # A grid over env names no single env in its directory name.
+    envs_in_grid = any("env" in r.overrides for r in runs)
+    target = sweep_dir or runs_dir / "sweeps" / "-".join([kind, *([] if envs_in_grid else [base["env"]]),
+                                                         *description.get("tag", [])])
     description = {k: v for k, v in description.items() if k != "tag"}
     if dry_run:
         configs = [resolve_config(**{**base, **r.overrides}) for r in runs]
-        table = Table(title=f"{kind} sweep -> {target}  ({len(runs)} runs)")
-        for col in ("run", "status", "method", "variant", "seed", "iterations", "p", "alpha", "lambda decay", "noise"):
-            table.add_column(col)
-        for r, c in zip(runs, configs):
-            table.add_row(r.name, sweep.status(target / r.name), c.method, c.variant or "-", str(c.seed),
-                          str(c.iterations), f"{c.pretrain_fraction:g}", f"{c.alpha:g}", f"{c.lambda_decay:g}",
-                          f"{c.teacher_noise:g}")
+        table = Table(title=f"{kind} -> {target}  ({len(runs)} runs)")
+        dicts = [c.to_dict() for c in configs]
+        # The fields the runs differ in (and the length), so the grid reads at any width.
+        shown = ["iterations"] + [k for k in dicts[0] if k != "iterations" and len({repr(d[k]) for d in dicts}) > 1]
+        for col in ("run", "status", *shown):
+            table.add_column(col, overflow="fold")
+        for r, d in zip(runs, dicts):
+            table.add_row(r.name, sweep.status(target / r.name), *[str(d[k]) for k in shown])
         out.print(table)
         return
     target.mkdir(parents=True, exist_ok=True)
@@ -324,7 +328,8 @@ def sensitivity(
 @app.command("sweep")
 @user_errors
 def sweep_cmd(
-    grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file: base = {...} and grid = {field = [values]}.")],
+    grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file (base = {...}, grid = {field = [values]}) "
+                                                      "or a shipped grid: table1, table1-ppo.")],
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
 ) -> None:

@@ -168,16 +168,29 @@ def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[str, 
         return name, f"failed: {exc.__class__.__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
 
 
+def shipped_grids() -> dict[str, Path]:
+    """The grids that ship with ihac (``ihac_cli/data/grids``), by name: ``--grid table1``."""
+    from importlib import resources
+
+    folder = resources.files("ihac_cli").joinpath("data/grids")
+    found = {Path(f.name).stem: Path(str(f)) for f in folder.iterdir() if f.name.endswith(".toml")}
+    return dict(sorted(found.items()))
+
+
 def grid_file(path: Path) -> tuple[str, list[SweepRun], dict[str, Any]]:
     """A general grid: JSON or TOML with ``base`` (config fields for every run) and ``grid``
-    (field -> list of values; the runs are their cartesian product). Returns (name, runs, base)."""
+    (field -> list of values; the runs are their cartesian product), or the name of a shipped
+    grid. Returns (name, runs, base)."""
     import itertools
 
     from .llm.prompts import tomllib
 
     path = Path(path)
     if not path.exists():
-        raise UserError(f"grid file {path} does not exist")
+        shipped = shipped_grids()
+        if str(path) not in shipped:
+            raise UserError(f"grid file {path} does not exist; shipped grids: {', '.join(shipped)}")
+        path = shipped[str(path)]
     try:
         data = tomllib.loads(path.read_text()) if path.suffix == ".toml" else json.loads(path.read_text())
         base, grid = dict(data.get("base", {})), dict(data["grid"])

@@ -150,3 +150,15 @@ def test_a_sweep_killed_mid_run_resumes_where_it_stopped(tmp_path):
     for seed in (1, 2):
         rows = _rows(sw / f"Base-seed{seed}")
         assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
+
+
+def test_shipped_grids_resolve_by_name(tmp_path):
+    table1 = runner.invoke(app, ["sweep", "--grid", "table1", "--runs-dir", str(tmp_path), "--dry-run"])
+    assert table1.exit_code == 0, table1.output
+    flat = "".join(table1.output.split())  # rich wraps the title at 80 columns
+    assert "sweeps/sweep-table1(60runs)" in flat and "│TwoDoorKey│llm4teach│4│" in flat
+    ppo = runner.invoke(app, ["sweep", "--grid", "table1-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
+    assert ppo.exit_code == 0 and "(20 runs)" in ppo.output
+    missing = runner.invoke(app, ["sweep", "--grid", "table9"])
+    assert missing.exit_code == 2 and "shipped grids: table1, table1-ppo" in missing.output
+    assert not list(tmp_path.iterdir())
