@@ -212,13 +212,50 @@ def tokens_table(runs: list[Run]) -> list[dict[str, str]]:
     return rows
 
 
+#: The success rate whose first crossing measures sample efficiency in the grid-study tables.
+SUCCESS_THRESHOLD = 0.9
+
+
+def _steps_to_success(runs: list[Run], threshold: float = SUCCESS_THRESHOLD) -> str:
+    """Mean env steps to the first evaluation at or above ``threshold`` over the seeds that got
+    there, and how many did: '239k (2/3)'; '- (0/3)' when none did."""
+    reached = []
+    for run in runs:
+        hits = [float(e["env_steps"]) for e in run.evals if float(e["success_rate"]) >= threshold]
+        if hits:
+            reached.append(hits[0])
+    mean = f"{np.mean(reached) / 1000:.0f}k" if reached else "-"
+    return f"{mean} ({len(reached)}/{len(runs)})"
+
+
+def _study_row(runs: list[Run]) -> dict[str, str]:
+    row = _metric_row(runs, runs[0].table.columns)
+    seeds = row.pop("seeds")
+    return {"seeds": seeds, f"steps_to_{SUCCESS_THRESHOLD:g}": _steps_to_success(runs), **row}
+
+
 def ablation_table(runs: list[Run]) -> list[dict[str, str]]:
-    from .config import VARIANTS
+    """Variants × metrics with the components each enables (the paper's Figures 7 and 8)."""
+    from .config import VARIANT_SWITCHES, VARIANTS
 
     ablated = [r for r in runs if r.sweep and r.sweep.get("kind") == "ablate"]
     groups = _group(ablated, lambda r: (r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"]))
-    return [{"task": task, "variant": variant, **_metric_row(g, g[0].table.columns)}
-            for (task, _, variant), g in groups.items()]
+    rows = []
+    for (task, _, variant), g in groups.items():
+        sw = VARIANT_SWITCHES[variant]
+        rows.append({"task": task, "variant": variant, "prompt": sw.prompt, "sampling": sw.sampling, "il": sw.il,
+                     **_study_row(g)})
+    return rows
+
+
+def _swept_label(param: str, value: float) -> str:
+    """The value as the paper writes it: r as the ratio α : (1 - α) (α = 0.25 -> '1:3')."""
+    if param != "r":
+        return f"{value:g}"
+    from fractions import Fraction
+
+    ratio = Fraction(value / (1 - value)).limit_denominator(100)
+    return f"{ratio.numerator}:{ratio.denominator} (alpha={value:g})"
 
 
 def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
@@ -230,7 +267,7 @@ def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
         fld = SWEEP_FIELD[param]
         mine = [r for r in runs if r.sweep and r.sweep.get("param") == param]
         for (task, value), g in _group(mine, lambda r, f=fld: (r.config["env"], r.config[f])).items():
-            out[param].append({"task": task, param: f"{value:g}", **_metric_row(g, g[0].table.columns)})
+            out[param].append({"task": task, param: _swept_label(param, value), **_study_row(g)})
     return out
 
 

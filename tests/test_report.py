@@ -58,6 +58,9 @@ def test_report_writes_every_table_and_figure(runs, tmp_path):
     assert " ± " in table1[0]["avg_return"]
     ablation = _csv(tmp_path / "ablation.csv")
     assert [r["variant"] for r in ablation] == ["Base", "NP+NS+IL+TV"]
+    assert [(r["prompt"], r["sampling"], r["il"]) for r in ablation] == [
+        ("baseline", "fixed", "off"), ("ihac", "annealed", "policy+value")]
+    assert ablation[0]["steps_to_0.9"].endswith("/1)") and "avg_success_rate" in ablation[0]
     sens = _csv(tmp_path / "sensitivity-p.csv")
     assert [r["p"] for r in sens] == ["0.3", "0.6"]
     tokens = _csv(tmp_path / "tokens.csv")
@@ -127,3 +130,20 @@ def test_runs_of_other_versions_are_skipped_with_the_reason_or_noted(runs, tmp_p
     assert "LavaCross-ihac-seed0: its env 'LavaCross' is unknown to this version of ihac" in text
     assert "note: finished runs were written by several ihac-cli versions" in text and "0.1.1: 1 runs" in text
     assert [(r["method"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")] == [("IHAC", "1"), ("PPO", "1")]
+
+
+def test_steps_to_success_and_the_ratio_labels():
+    from pathlib import Path
+
+    from ihac_cli.envs.base import STANDARD_COLUMNS, ReportTable
+    from ihac_cli.report import Run, _steps_to_success, _swept_label
+
+    def run(curve):
+        evals = [{"env_steps": str(1000 * (i + 1)), "success_rate": str(v)} for i, v in enumerate(curve)]
+        return Run(Path("x"), {}, {}, evals, [], ReportTable("t", STANDARD_COLUMNS))
+
+    assert _steps_to_success([run([0.1, 0.95, 0.5]), run([0.0, 0.0, 0.9]), run([0.2, 0.3, 0.4])]) == "2k (2/3)"
+    assert _steps_to_success([run([0.0])]) == "- (0/1)"
+    assert [_swept_label("r", a) for a in (0.25, 0.5, 0.75)] == ["1:3 (alpha=0.25)", "1:1 (alpha=0.5)",
+                                                                 "3:1 (alpha=0.75)"]
+    assert _swept_label("lambda", 0.95) == "0.95"
