@@ -166,6 +166,35 @@ def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
     return dict(sorted(groups.items(), key=lambda kv: tuple(str(k) for k in (kv[0] if isinstance(kv[0], tuple) else (kv[0],)))))
 
 
+#: Config fields that do not make two runs different experiments; a group spans its seeds.
+NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
+                           "llm_max_retries", "llm_base_url"})
+
+
+def _setting(run: Run) -> tuple[tuple[str, str], ...]:
+    return tuple(sorted((k, json.dumps(v)) for k, v in run.config.items() if k not in NOT_A_SETTING))
+
+
+def _experiments(runs: list[Run], key) -> list[tuple[Any, str, list[Run]]]:
+    """Runs grouped by ``key`` and, inside a key, by their setting (every config field but the
+    seed and bookkeeping), so runs of different lengths or hyperparameters are never averaged
+    together. Returns (key, setting label, runs); the label names the fields in which the
+    setting differs from the key's other settings, apart from the iterations, which the tables
+    show anyway ('' where the key has one setting)."""
+    out = []
+    for k, group in _group(runs, key).items():
+        by_setting: dict[tuple, list[Run]] = defaultdict(list)
+        for run in group:
+            by_setting[_setting(run)].append(run)
+        configs = [g[0].config for g in by_setting.values()]
+        varying = sorted(f for f in set().union(*configs) - NOT_A_SETTING - {"iterations"}
+                         if len({json.dumps(c.get(f)) for c in configs}) > 1)
+        labelled = [(", ".join(f"{f}={g[0].config.get(f)}" for f in varying), g) for g in by_setting.values()]
+        for label, g in sorted(labelled, key=lambda lg: (lg[1][0].config["iterations"], lg[0])):
+            out.append((k, label, g))
+    return out
+
+
 def _metric_row(runs: list[Run], columns: tuple[ReportColumn, ...]) -> dict[str, str]:
     row = {"seeds": str(len(runs))}
     for col in columns:
@@ -177,8 +206,8 @@ def _metric_row(runs: list[Run], columns: tuple[ReportColumn, ...]) -> dict[str,
 
 
 def results_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
-    """One table per family (MiniGrid's is the paper's Table 1): per task × method × teacher,
-    ours (mean ± std over seeds of the final evaluations) and the paper's figures."""
+    """One table per family (MiniGrid's is the paper's Table 1): per task × method × teacher
+    × setting, ours (mean ± std over seeds of the final evaluations) and the paper's figures."""
     paper: dict[tuple[str, str, str], dict[str, str]] = defaultdict(dict)
     for row in paper_table():
         cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
@@ -188,10 +217,12 @@ def results_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
     for table, family_runs in _group(plain, lambda r: r.table.name).items():
         columns = family_runs[0].table.columns
         rows = out.setdefault(table, [])
-        for (task, method, teacher), group in _group(family_runs, lambda r: r.key).items():
+        for (task, method, teacher), setting, group in _experiments(family_runs, lambda r: r.key):
             label = METHOD_LABEL.get(method, method)
             p = paper.get((table, task, label), {})
-            rows.append({"task": task, "method": label, "teacher": teacher, **_metric_row(group, columns),
+            rows.append({"task": task, "method": label, "teacher": teacher,
+                         "iterations": str(group[0].config["iterations"]), "setting": setting,
+                         **_metric_row(group, columns),
                          **{f"paper_{c.name}": p.get(c.paper_metric, "") for c in columns},
                          "paper_tokens": p.get("consumed_tokens", "")})
     return out
@@ -199,11 +230,12 @@ def results_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
 
 def tokens_table(runs: list[Run]) -> list[dict[str, str]]:
     rows = []
-    for (task, method, teacher), group in _group(
-            runs, lambda r: (r.config["env"], r.config.get("variant") or r.config["method"], r.teacher)).items():
+    for (task, method, teacher), setting, group in _experiments(
+            runs, lambda r: (r.config["env"], r.config.get("variant") or r.config["method"], r.teacher)):
         led = [r.result.get("llm", {}) for r in group]
         asked = [x.get("requests", 0) + x.get("cache_hits", 0) for x in led]
         rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "teacher": teacher,
+                     "iterations": str(group[0].config["iterations"]), "setting": setting,
                      "seeds": str(len(group)),
                      "requests": f"{np.mean([x.get('requests', 0) for x in led]):.0f}",
                      "cache_hit_rate": f"{np.mean([x.get('cache_hits', 0) / a if a else 0 for x, a in zip(led, asked)]):.3f}",
@@ -231,20 +263,26 @@ def _steps_to_success(runs: list[Run], threshold: float = SUCCESS_THRESHOLD) -> 
 def _study_row(runs: list[Run]) -> dict[str, str]:
     row = _metric_row(runs, runs[0].table.columns)
     seeds = row.pop("seeds")
-    return {"seeds": seeds, f"steps_to_{SUCCESS_THRESHOLD:g}": _steps_to_success(runs), **row}
+    return {"iterations": str(runs[0].config["iterations"]), "seeds": seeds,
+            f"steps_to_{SUCCESS_THRESHOLD:g}": _steps_to_success(runs), **row}
+
+
+def _sweep_runs(runs: list[Run], kind: str) -> list[Run]:
+    return [r for r in runs if r.sweep and r.sweep.get("kind") == kind]
 
 
 def ablation_table(runs: list[Run]) -> list[dict[str, str]]:
-    """Variants × metrics with the components each enables (the paper's Figures 7 and 8)."""
+    """Per sweep: variants × metrics with the components each enables (the paper's Figures 7
+    and 8). Each sweep is its own experiment, so two ablations of one task stay apart."""
     from .config import VARIANT_SWITCHES, VARIANTS
 
-    ablated = [r for r in runs if r.sweep and r.sweep.get("kind") == "ablate"]
-    groups = _group(ablated, lambda r: (r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"]))
     rows = []
-    for (task, _, variant), g in groups.items():
+    for (sweep, task, _, variant), setting, g in _experiments(
+            _sweep_runs(runs, "ablate"),
+            lambda r: (r.sweep["dir"], r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"])):
         sw = VARIANT_SWITCHES[variant]
-        rows.append({"task": task, "variant": variant, "prompt": sw.prompt, "sampling": sw.sampling, "il": sw.il,
-                     **_study_row(g)})
+        rows.append({"sweep": sweep, "task": task, "variant": variant, "prompt": sw.prompt, "sampling": sw.sampling,
+                     "il": sw.il, "setting": setting, **_study_row(g)})
     return rows
 
 
@@ -259,15 +297,17 @@ def _swept_label(param: str, value: float) -> str:
 
 
 def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
+    """One table per swept parameter; a row per sweep × task × value."""
     out: dict[str, list[dict[str, str]]] = {}
-    for run in runs:
-        if run.sweep and run.sweep.get("kind") == "sensitivity":
-            out.setdefault(run.sweep["param"], [])
+    for run in _sweep_runs(runs, "sensitivity"):
+        out.setdefault(run.sweep["param"], [])
     for param in out:
         fld = SWEEP_FIELD[param]
-        mine = [r for r in runs if r.sweep and r.sweep.get("param") == param]
-        for (task, value), g in _group(mine, lambda r, f=fld: (r.config["env"], r.config[f])).items():
-            out[param].append({"task": task, param: _swept_label(param, value), **_study_row(g)})
+        mine = [r for r in runs if r.sweep and r.sweep.get("kind") == "sensitivity" and r.sweep.get("param") == param]
+        for (sweep, task, value), setting, g in _experiments(
+                mine, lambda r, f=fld: (r.sweep["dir"], r.config["env"], r.config[f])):
+            out[param].append({"sweep": sweep, "task": task, param: _swept_label(param, value), "setting": setting,
+                               **_study_row(g)})
     return out
 
 
@@ -290,10 +330,11 @@ def write_table(out_dir: Path, name: str, rows: list[dict[str, str]]) -> None:
     rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
 
 
-def plot_curves(runs: list[Run], out_dir: Path, group_by: str = "method", name: str = "curves") -> list[Path]:
+def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves") -> list[Path]:
     """Success, return and episode length of the evaluations vs iteration and vs env steps,
-    one figure per task, one line per method (mean, band = ± std over seeds), a dashed line
-    at IHAC's IL -> RL switch."""
+    one figure per task, one line per label (mean, band = ± std over seeds), a dashed line at
+    IHAC's IL -> RL switch. Files: ``<name>-<task>.png``, or ``<name>.png`` when the name
+    already holds the task."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -302,9 +343,6 @@ def plot_curves(runs: list[Run], out_dir: Path, group_by: str = "method", name: 
     written = []
     for task, task_runs in _group(runs, lambda r: r.config["env"]).items():
         fig, axes = plt.subplots(2, 3, figsize=(15, 8))
-        def label_of(r: Run) -> str:
-            return r.label if group_by == "method" else (r.config.get(group_by) or r.label)
-
         for label, group in _group(task_runs, label_of).items():
             for row, x_name in enumerate(("iteration", "env_steps")):
                 for col, (metric, title) in enumerate((("success_rate", "success rate"), ("avg_return", "return"),
@@ -314,22 +352,37 @@ def plot_curves(runs: list[Run], out_dir: Path, group_by: str = "method", name: 
                         np.mean([[float(r.evals[i][x_name]) for i in range(n)] for r in group], axis=0)
                     y = np.array([[float(r.evals[i][metric]) for i in range(n)] for r in group])
                     ax = axes[row, col]
-                    line, = ax.plot(x, y.mean(0), label=label)
+                    line, = ax.plot(x, y.mean(0), label=f"{label} (n={len(group)})")
                     ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), alpha=0.2, color=line.get_color())
                     switch = group[0].result.get("phase_switch_iteration")
                     if switch and x_name == "iteration":
                         ax.axvline(switch, linestyle="--", color=line.get_color(), linewidth=1)
                     ax.set_title(f"{task}: {title}")
                     ax.set_xlabel(x_name.replace("_", " "))
-        axes[0, 0].legend()
+        axes[0, 0].legend(fontsize="small")
         fig.tight_layout()
-        path = out_dir / f"{name}-{task}.png"
+        path = out_dir / (f"{name}.png" if task in name else f"{name}-{task}.png")
         buf = io.BytesIO()
         fig.savefig(buf, format="png", dpi=80)
         plt.close(fig)
         rundir.atomic_write_bytes(path, buf.getvalue())
         written.append(path)
     return written
+
+
+def _curve_labels(runs: list[Run]) -> dict[int, str]:
+    """One curve per method × teacher × setting, as the results table's rows; the label adds
+    the setting (and the length, where one method ran for several) to the method's name."""
+    experiments = _experiments(runs, lambda r: (r.config["env"], r.label))
+    lengths: dict[tuple, set[int]] = defaultdict(set)
+    for key, _, group in experiments:
+        lengths[key].add(group[0].config["iterations"])
+    labels = {}
+    for key, setting, group in experiments:
+        extra = ([f"{group[0].config['iterations']} it"] if len(lengths[key]) > 1 else []) + ([setting] if setting else [])
+        for run in group:
+            labels[id(run)] = key[1] + (f" [{', '.join(extra)}]" if extra else "")
+    return labels
 
 
 def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | None = None,
@@ -343,9 +396,16 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
         tables[f"sensitivity-{param}"] = rows
     for name, rows in tables.items():
         write_table(out_dir, name, rows)
+    figures = []
     plain = [r for r in found.finished if not _grid_study(r)]
-    figures = plot_curves(plain, out_dir) if plain else []
-    ablated = [r for r in found.finished if r.sweep and r.sweep.get("kind") == "ablate"]
-    if ablated:
-        figures += plot_curves(ablated, out_dir, group_by="variant", name="ablation")
+    if plain:
+        labels = _curve_labels(plain)
+        figures += plot_curves(plain, out_dir, lambda r: labels[id(r)])
+
+    def swept(r: Run) -> str:
+        return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
+
+    for kind, label_of in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
+        for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
+            figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir)
     return {"found": found, "tables": tables, "figures": figures}

@@ -66,7 +66,7 @@ def test_report_writes_every_table_and_figure(runs, tmp_path):
     tokens = _csv(tmp_path / "tokens.csv")
     assert {"requests", "cache_hit_rate", "tokens_billed", "tokens_requested"} <= set(tokens[0])
     assert (tmp_path / "table1.md").read_text().startswith("| task | method | teacher |")
-    for png in ("curves-SimpleDoorKey.png", "ablation-SimpleDoorKey.png"):
+    for png in ("curves-SimpleDoorKey.png", "ablate-SimpleDoorKey.png", "sensitivity-SimpleDoorKey-p.png"):
         data = (tmp_path / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
 
@@ -92,7 +92,7 @@ def test_a_family_table_needs_only_its_columns_registered(runs, tmp_path, monkey
     result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     rows = _csv(tmp_path / "extra.csv")
-    assert list(rows[0]) == ["task", "method", "teacher", "seeds", "episodes", "avg_success_rate", "tokens_billed",
+    assert list(rows[0]) == ["task", "method", "teacher", "iterations", "setting", "seeds", "episodes", "avg_success_rate", "tokens_billed",
                              "tokens_requested", "paper_episodes", "paper_avg_success_rate", "paper_tokens"]
     assert [r["method"] for r in rows] == ["IHAC", "PPO"] and " ± " in rows[0]["episodes"]
     assert not (tmp_path / "table1.csv").exists()
@@ -147,3 +147,22 @@ def test_steps_to_success_and_the_ratio_labels():
     assert [_swept_label("r", a) for a in (0.25, 0.5, 0.75)] == ["1:3 (alpha=0.25)", "1:1 (alpha=0.5)",
                                                                  "3:1 (alpha=0.75)"]
     assert _swept_label("lambda", 0.95) == "0.95"
+
+
+def test_runs_of_different_settings_are_never_averaged_together(runs, tmp_path):
+    import shutil
+
+    root = tmp_path / "settings"
+    for name in ("SimpleDoorKey-ppo-seed0", "SimpleDoorKey-ppo-seed1"):
+        shutil.copytree(runs / name, root / name)
+    for name, edit in (("longer", {"iterations": 3}), ("faster", {"learning_rate": 0.01})):
+        shutil.copytree(runs / "SimpleDoorKey-ppo-seed0", root / name)
+        path = root / name / "config.json"
+        meta = json.loads(path.read_text())
+        meta["config"].update(edit)
+        path.write_text(json.dumps(meta))
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    rows = [(r["iterations"], r["setting"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")]
+    assert rows == [("2", "learning_rate=0.001", "2"), ("2", "learning_rate=0.01", "1"), ("3", "learning_rate=0.001", "1")]
+    assert [r["setting"] for r in _csv(tmp_path / "out" / "tokens.csv")] == [s for _, s, _ in rows]
