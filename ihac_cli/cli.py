@@ -359,6 +359,10 @@ def _gateway(llm: str, mode: str, model: str | None, base_url: str | None, api_k
     return Gateway(settings, backend=make_backend(settings, api_key=api_key), cache_required=cache is not None)
 
 
+PromptStyle = Annotated[str, typer.Option("--prompt", help="Prompt style: ihac (the paper's: title, description, "
+                                                           "examples) or baseline (LLM4Teach/LLMxHRL's).")]
+
+
 @llm_app.command("ask")
 @user_errors
 def llm_ask(
@@ -367,7 +371,7 @@ def llm_ask(
     option: Annotated[list[str] | None, typer.Option("--option", help="Offer these options instead (repeatable).")] = None,
     llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
     llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
-    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False,
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = "ihac",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Print the teacher's distribution over the options offered for a state description."""
@@ -378,13 +382,16 @@ def llm_ask(
     labels = list(option) if option else task.text_options(text)
     gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
                   no_llm_cache)
-    dist = gw.option_distribution(task, text, labels)
+    from .llm.prompts import load_template
+
+    load_template(task.name, style=prompt)  # a bad --prompt fails before the model loads
+    dist = gw.option_distribution(task, text, labels, template=prompt)
     totals = gw.ledger.totals()
     if as_json:
         typer.echo(json.dumps({"task": task.name, "observation": text, "teacher": gw.name, "mode": llm_mode,
                                "distribution": dict(zip(labels, map(float, dist))), "ledger": totals}))
         return
-    table = Table(title=f"{task.name}: {text}  ({gw.name}, {llm_mode})")
+    table = Table(title=f"{task.name}: {text}  ({gw.name}, {llm_mode}, {prompt} prompt)")
     table.add_column("option")
     table.add_column("probability", justify="right")
     for label, p in sorted(zip(labels, dist), key=lambda x: -x[1]):
@@ -415,23 +422,27 @@ def llm_agree(
     seed: Annotated[int, typer.Option(min=0, help="First episode seed.")] = 0,
     llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
     llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
-    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False,
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = "ihac",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Agreement of the teacher's top option with the expert's, and its success driving the ActionNet."""
     from .llm.agreement import agreement
+    from .llm.prompts import load_template
 
     task = get_task(env)
+    load_template(task.name, style=prompt)
     gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
                   no_llm_cache)
-    stats = agreement(gw, task, episodes, seed)
+    stats = agreement(gw, task, episodes, seed, template=prompt)
     if as_json:
         typer.echo(json.dumps(stats))
         return
     led = stats["ledger"]
-    out.print(f"{task.name}, teacher {stats['teacher']} ({stats['mode']}), {episodes} expert-driven episodes:")
+    out.print(f"{task.name}, teacher {stats['teacher']} ({stats['mode']}, {prompt} prompt), "
+              f"{episodes} expert-driven episodes:")
     out.print(f"  agreement with the expert: {stats['agreement_distinct']:.3f} over {stats['distinct_prompts']} "
-              f"distinct prompts, {stats['agreement_steps']:.3f} over all steps")
+              f"distinct prompts, {stats['agreement_steps']:.3f} over all steps; mean probability of the "
+              f"expert's option {stats['expert_probability']:.3f}")
     out.print(f"  teacher driving the ActionNet: success {stats['teacher_success_rate']:.3f}, "
               f"avg steps {stats['teacher_avg_steps']:.1f}")
     out.print(f"  requests {led['requests']}, cache hits {led['cache_hits']}, tokens billed {led['billed_tokens']}, "

@@ -73,3 +73,19 @@ def test_llm_ask_works_offline_and_the_second_ask_is_free(tmp_path, backend):
 def test_a_missing_local_model_is_a_clear_error(tmp_path):
     result = CliRunner().invoke(app, ["llm", "ask", "--llm-model", str(tmp_path / "nope.gguf"), "--no-llm-cache"])
     assert result.exit_code == 2 and "does not exist" in result.output
+
+
+def test_llm_agree_takes_the_prompt_style(tmp_path, backend):
+    runner = CliRunner()
+    args = ["llm", "agree", "--env", "SDK", "--episodes", "1", "--llm-cache", str(tmp_path), "--json"]
+    stats = {}
+    for style in ("ihac", "baseline"):
+        result = runner.invoke(app, [*args, "--prompt", style])
+        assert result.exit_code == 0, result.output
+        stats[style] = json.loads(result.output)
+        assert stats[style]["prompt"] == style and 0 <= stats[style]["expert_probability"] <= 1
+    # The two styles are two different prompts: neither is answered from the other's cache.
+    assert stats["baseline"]["ledger"]["requests"] >= 1
+    assert stats["ihac"]["ledger"]["requested_tokens"] > stats["baseline"]["ledger"]["requested_tokens"]
+    bad = runner.invoke(app, [*args, "--prompt", "fancy"])
+    assert bad.exit_code == 2 and "unknown prompt style 'fancy'" in bad.output

@@ -11,36 +11,40 @@ from ..evaluate import run_episodes
 from .gateway import Gateway
 
 
-def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray) -> tuple[list, np.ndarray]:
+def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray,
+                         template: str | None = None) -> tuple[list, np.ndarray]:
     offered = task.options(obs)
     labels = [o.label for o in offered]
-    return offered, gateway.option_distribution(task, task.trans(obs), labels, obs=obs)
+    return offered, gateway.option_distribution(task, task.trans(obs), labels, obs=obs, template=template)
 
 
-def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0) -> dict[str, Any]:
-    """Drive ``episodes`` episodes with the expert; ask the teacher on every state and
-    compare its top option with the expert's (per distinct prompt and per step). Then
-    play the same seeds with the teacher's top option driving the ActionNet."""
+def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, template: str | None = None) -> dict[str, Any]:
+    """Drive ``episodes`` episodes with the expert; ask the teacher (prompt style
+    ``template``) on every state and compare its top option with the expert's (per distinct
+    prompt and per step). Then play the same seeds with the teacher's top option driving the
+    ActionNet."""
     env = task.make_env()
     distinct: dict[tuple, bool] = {}
     steps = agree_steps = 0
+    expert_mass = 0.0  # probability the teacher gives the expert's option: what mixture sampling follows
     for k in range(episodes):
         obs, _ = env.reset(seed=seed + k)
         done = False
         while not done:
-            offered, dist = teacher_distribution(gateway, task, obs)
+            offered, dist = teacher_distribution(gateway, task, obs, template)
             expert = task.expert(obs)
             same = offered[int(np.argmax(dist))] == expert
             distinct[(task.trans(obs), tuple(o.label for o in offered))] = same
             steps += 1
             agree_steps += same
+            expert_mass += float(dist[offered.index(expert)]) if expert in offered else 0.0
             action = int(np.argmax(task.action_net(expert, obs)))
             obs, _, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
     env.close()
 
     def teacher_acts(obs: np.ndarray) -> int:
-        offered, dist = teacher_distribution(gateway, task, obs)
+        offered, dist = teacher_distribution(gateway, task, obs, template)
         return int(np.argmax(task.action_net(offered[int(np.argmax(dist))], obs)))
 
     driven = run_episodes(task, teacher_acts, episodes, seed)
@@ -48,10 +52,12 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0) -> dic
         "task": task.name,
         "teacher": gateway.name,
         "mode": gateway.settings.mode,
+        "prompt": template or "ihac",
         "episodes": episodes,
         "distinct_prompts": len(distinct),
         "agreement_distinct": float(np.mean(list(distinct.values()))) if distinct else float("nan"),
         "agreement_steps": agree_steps / steps if steps else float("nan"),
+        "expert_probability": expert_mass / steps if steps else float("nan"),
         "teacher_success_rate": driven["success_rate"],
         "teacher_avg_steps": driven["avg_steps"],
         "ledger": gateway.ledger.totals(),
