@@ -332,11 +332,15 @@ def sweep_cmd(
                                                       "or a shipped grid: table1, table1-ppo.")],
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
+    only: Annotated[list[str] | None, typer.Option("--only", help="Run only part of the grid: FIELD=V1,V2 "
+                                                                  "(repeatable), e.g. env=TDK,RBK or seed=0-2.")] = None,
 ) -> None:
     """Any grid of config fields, as a resumable sweep (cartesian product of the grid's lists)."""
     from . import sweep
 
     name, runs, base = sweep.grid_file(grid)
+    if only:
+        runs = sweep.select(runs, only)
     _sweep_common("sweep", None, runs, {"grid": name, "tag": [name]}, sweep_dir, runs_dir, None, workers, dry_run,
                   set_, None, executor, ray_address, base=base)
 

@@ -205,6 +205,31 @@ def grid_file(path: Path) -> tuple[str, list[SweepRun], dict[str, Any]]:
     return data.get("name", path.stem), runs, base
 
 
+def select(runs: list[SweepRun], only: list[str]) -> list[SweepRun]:
+    """The runs of a grid whose fields take the given values: ``--only env=TDK,RBK --only
+    seed=0-2`` (a large grid run in parts; the parts grow one sweep directory)."""
+    from .envs import get_task
+
+    fields = sorted({k for r in runs for k in r.overrides})
+    for spec in only:
+        field, sep, values = spec.partition("=")
+        field = field.strip()
+        if not sep or not values.strip():
+            raise UserError(f"--only expects FIELD=V1,V2 (e.g. env=TwoDoorKey,RandomBoxKey), got {spec!r}")
+        if field not in fields:
+            raise UserError(f"--only {field}: not a field of this grid; its fields: {', '.join(fields)}")
+        if field == "seed":
+            wanted = {str(s) for s in parse_seeds(values)}
+        elif field == "env":
+            wanted = {get_task(v).name.lower() for v in values.split(",") if v.strip()}
+        else:
+            wanted = {v.strip().lower() for v in values.split(",") if v.strip()}
+        runs = [r for r in runs if str(r.overrides[field]).lower() in wanted]
+    if not runs:
+        raise UserError(f"--only {' --only '.join(only)} selects no run of this grid")
+    return runs
+
+
 def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[str, str]:
     try:
         import ray

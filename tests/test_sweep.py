@@ -162,3 +162,16 @@ def test_shipped_grids_resolve_by_name(tmp_path):
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
     assert missing.exit_code == 2 and "shipped grids: table1, table1-ppo" in missing.output
     assert not list(tmp_path.iterdir())
+
+
+def test_only_runs_part_of_a_grid(tmp_path):
+    part = runner.invoke(app, ["sweep", "--grid", "table1", "--only", "env=TDK,rbk", "--only", "seed=0-1",
+                               "--only", "method=ihac", "--runs-dir", str(tmp_path), "--dry-run"])
+    assert part.exit_code == 0, part.output
+    flat = "".join(part.output.split())
+    assert "(4runs)" in flat and "│TwoDoorKey│1│" in flat and "SimpleDoorKey" not in flat and "llm4teach" not in flat
+    for only, needle in (("lr=1", "not a field of this grid; its fields: env, method, seed"),
+                         ("seed=9", "selects no run"), ("env", "--only expects FIELD=V1,V2"),
+                         ("env=NoSuch", "unknown env")):
+        bad = runner.invoke(app, ["sweep", "--grid", "table1", "--only", only, "--dry-run"])
+        assert bad.exit_code == 2 and needle in bad.output and len(bad.output.strip().splitlines()) == 1
