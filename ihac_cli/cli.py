@@ -208,6 +208,8 @@ def report(
         raise UserError(f"{runs} is not a directory; pass --runs DIR with run directories made by 'ihac train'")
     if env:
         env = get_task(env).name
+    if method and method.lower() not in METHODS:
+        raise UserError(f"unknown --method {method!r}; valid: {', '.join(METHODS)}")
     built = rep.build(runs, out_dir, env, method, sweep)
     found = built["found"]
     for path, why in found.skipped:

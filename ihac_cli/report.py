@@ -105,6 +105,8 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         if {"env", "method", "seed"} - set(config):
             out.skipped.append((path, f"config.json is from another version of ihac ({written_by}; no env/method/seed)"))
             continue
+        if (env and config["env"].lower() != env.lower()) or (method and config["method"] != method.lower()):
+            continue
         mismatch = _schema_mismatch(config)
         if mismatch:
             out.skipped.append((path, f"config.json was written by ihac-cli {written_by} with another config schema "
@@ -114,8 +116,6 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
             table = report_table(get_task(config["env"]).family)
         except UserError:
             out.skipped.append((path, f"its env {config['env']!r} is unknown to this version of ihac"))
-            continue
-        if (env and config["env"].lower() != env.lower()) or (method and config["method"] != method):
             continue
         if not (path / rundir.RESULT).exists():
             out.in_progress.append(path)

@@ -77,6 +77,9 @@ def test_report_filters_and_no_runs(runs, tmp_path):
     assert [r["method"] for r in _csv(tmp_path / "table1.csv")] == ["PPO"]
     empty = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--env", "KIB"])
     assert empty.exit_code == 2 and "no finished runs" in empty.output
+    unknown = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--method", "dqn"])
+    assert unknown.exit_code == 2 and "unknown --method 'dqn'; valid: ppo, ihac" in unknown.output
+    assert runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--method", "PPO"]).exit_code == 0
     missing = runner.invoke(app, ["report", "--runs", str(tmp_path / "none")])
     assert missing.exit_code == 2 and "not a directory" in missing.output
     assert json.loads((runs / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").read_text())["kind"] == "ablate"
