@@ -299,15 +299,12 @@ def _swept_label(param: str, value: float) -> str:
 def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
     """One table per swept parameter; a row per sweep × task × value."""
     out: dict[str, list[dict[str, str]]] = {}
-    for run in _sweep_runs(runs, "sensitivity"):
-        out.setdefault(run.sweep["param"], [])
-    for param in out:
+    for param, mine in _group(_sweep_runs(runs, "sensitivity"), lambda r: r.sweep["param"]).items():
         fld = SWEEP_FIELD[param]
-        mine = [r for r in runs if r.sweep and r.sweep.get("kind") == "sensitivity" and r.sweep.get("param") == param]
-        for (sweep, task, value), setting, g in _experiments(
-                mine, lambda r, f=fld: (r.sweep["dir"], r.config["env"], r.config[f])):
-            out[param].append({"sweep": sweep, "task": task, param: _swept_label(param, value), "setting": setting,
-                               **_study_row(g)})
+        out[param] = [{"sweep": sweep, "task": task, param: _swept_label(param, value), "setting": setting,
+                       **_study_row(g)}
+                      for (sweep, task, value), setting, g in _experiments(
+                          mine, lambda r, f=fld: (r.sweep["dir"], r.config["env"], r.config[f]))]
     return out
 
 
@@ -389,8 +386,8 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
           sweep: str | None = None) -> dict[str, Any]:
     found = collect(runs_dir, env, method, sweep)
     out_dir.mkdir(parents=True, exist_ok=True)
-    no_sensitivity = [r for r in found.finished if not (r.sweep and r.sweep.get("kind") == "sensitivity")]
-    tables = {**results_tables(found.finished), "tokens": tokens_table(no_sensitivity),
+    sensitivity = {id(r) for r in _sweep_runs(found.finished, "sensitivity")}
+    tables = {**results_tables(found.finished), "tokens": tokens_table([r for r in found.finished if id(r) not in sensitivity]),
               "ablation": ablation_table(found.finished)}
     for param, rows in sensitivity_tables(found.finished).items():
         tables[f"sensitivity-{param}"] = rows
