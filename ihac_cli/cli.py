@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -118,10 +119,41 @@ def train(
         run_dir = rundir.create_run_dir(runs_dir, run_name or rundir.default_run_name(cfg), cfg)
     err.print(f"run directory: {run_dir}")
     result = run_training(cfg, run_dir, resume=resume is not None, progress=not quiet)
-    final = result["final_eval"] or {}
-    out.print(f"{cfg.env} {cfg.method} seed {cfg.seed}: {result['env_steps']:,} env steps, "
-              f"final eval success {final.get('success_rate', float('nan')):.2f}, "
-              f"avg steps {final.get('avg_steps', float('nan')):.1f}, avg return {final.get('avg_return', float('nan')):.3f}")
+    for line in run_summary(cfg, result, run_dir):
+        out.print(line, highlight=False, soft_wrap=True)
+
+
+def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
+    """What a finished run tells its user: the final test, the teacher's tokens, the phase
+    switch, where the run is and what to run next."""
+    def test_line(test: dict[str, Any]) -> str:
+        ok = test.get("avg_steps_success")
+        on_ok = f" ({ok:.1f} on successes)" if ok == ok and ok is not None else ""
+        return (f"success {test['success_rate']:.2f} ± {test['success_se']:.2f}, avg steps {test['avg_steps']:.1f}{on_ok}, "
+                f"avg return {test['avg_return']:.3f}")
+
+    final, best = result["final_test"], result["best_test"]
+    minutes = result["train_time_s"] / 60
+    lines = [f"{cfg.env} {cfg.variant or cfg.method} seed {cfg.seed}: {result['iterations']} iterations, "
+             f"{result['env_steps']:,} env steps, {minutes:.1f} min",
+             f"  final test, last checkpoint ({final['episodes']} held-out layouts): {test_line(final)}"]
+    if best.get("iteration") != final.get("iteration"):
+        lines.append(f"  best checkpoint (iteration {best['iteration']}) on the same layouts: {test_line(best)}")
+    led = result.get("llm") or {}
+    if result.get("teacher"):
+        asked = led.get("requests", 0) + led.get("cache_hits", 0)
+        lines.append(f"  teacher {result['teacher']}: {asked:,} queries ({led.get('requests', 0):,} sent, "
+                     f"{led.get('cache_hits', 0):,} from the prompt cache); tokens billed {led.get('billed_tokens', 0):,}, "
+                     f"requested {led.get('requested_tokens', 0):,}")
+    switch = result.get("switch")
+    if switch:
+        n = switch["iteration"]
+        ent = switch.get("entropy_end_il")
+        lines.append(f"  phase I (imitation, teacher asked) iterations 1-{n}, phase II (PPO, no teacher) {n + 1}-"
+                     f"{result['iterations']}" + (f"; policy entropy at the switch {ent:.2f}" if ent is not None else ""))
+    lines += [f"  run directory: {run_dir}",
+              f"  next: ihac eval {run_dir} --episodes 500   |   ihac report --runs {run_dir.parent} --out reports"]
+    return lines
 
 
 def _print_eval(title: str, stats: dict[str, Any], as_json: bool) -> None:
@@ -129,10 +161,10 @@ def _print_eval(title: str, stats: dict[str, Any], as_json: bool) -> None:
         typer.echo(json.dumps(stats, sort_keys=True))
         return
     table = Table(title=title)
-    for col in ("episodes", "success rate", "avg steps", "avg return"):
+    for col in ("episodes", "success rate", "avg steps", "avg steps (successes)", "avg return"):
         table.add_column(col, justify="right")
-    table.add_row(str(stats["episodes"]), f"{stats['success_rate']:.3f}",
-                  f"{stats['avg_steps']:.1f} ± {stats['std_steps']:.1f}",
+    table.add_row(str(stats["episodes"]), f"{stats['success_rate']:.3f} ± {stats['success_se']:.3f}",
+                  f"{stats['avg_steps']:.1f} ± {stats['std_steps']:.1f}", f"{stats['avg_steps_success']:.1f}",
                   f"{stats['avg_return']:.3f} ± {stats['std_return']:.3f}")
     out.print(table)
 
@@ -143,7 +175,7 @@ def eval_(
     run_dir: Annotated[Path, typer.Argument(help="A run directory made by 'ihac train'.")],
     episodes: Annotated[int, Positive(help="Episodes to play.")] = 100,
     checkpoint: Annotated[str, typer.Option(help="Which checkpoint: best or latest.")] = "best",
-    seed: Annotated[int | None, typer.Option(min=0, help="First episode seed [default: the run's eval seed].")] = None,
+    seed: Annotated[int | None, typer.Option(min=0, help="First episode seed [default: the run's final test set, as in result.json].")] = None,
     deterministic: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
@@ -151,29 +183,35 @@ def eval_(
     import torch
 
     from .algos.networks import ActorCritic
-    from .evaluate import policy_chooser, run_episodes
+    from .evaluate import evaluate_policy, final_seeds
 
     if checkpoint not in ("best", "latest"):
         raise UserError(f"--checkpoint must be 'best' or 'latest', got {checkpoint!r}")
     cfg = rundir.load_run_config(run_dir)
-    path = run_dir / (rundir.BEST if checkpoint == "best" else rundir.LATEST)
+    path = run_dir / (rundir.BEST if checkpoint == "best" else rundir.LATEST_WEIGHTS)
     if not path.exists():
         raise UserError(f"{run_dir} has no {checkpoint} checkpoint yet; train longer or use --checkpoint "
                         f"{'latest' if checkpoint == 'best' else 'best'}")
     try:
-        state = torch.load(path, weights_only=False)
+        # Weights only: a run directory from elsewhere is data, never code to execute.
+        state = torch.load(path, weights_only=True)
+        net_state = state["net"]
     except Exception as exc:
-        raise UserError(f"checkpoint {path} cannot be read ({exc.__class__.__name__})") from None
-    net_state = state["net"] if "net" in state else state["algo"]["net"]
+        raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
+                        "it was not written by 'ihac train'") from None
     task = get_task(cfg.env)
     probe = task.make_env()
     net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
                       critic=cfg.switches.critic)
     probe.close()
-    net.load_state_dict(net_state)
-    stats = run_episodes(task, policy_chooser(net, deterministic, cfg.seed), episodes,
-                         cfg.eval_seed if seed is None else seed)
-    _print_eval(f"{cfg.env} {cfg.method} seed {cfg.seed} ({checkpoint} checkpoint)", {"episodes": episodes, **stats}, as_json)
+    try:
+        net.load_state_dict(net_state)
+    except (RuntimeError, TypeError) as exc:
+        raise UserError(f"checkpoint {path} does not fit the run's network ({str(exc).splitlines()[0]})") from None
+    seeds = final_seeds(cfg.eval_seed, episodes) if seed is None else [seed + k for k in range(episodes)]
+    stats = evaluate_policy(task, net, seeds, deterministic, sample_seed=cfg.seed)
+    _print_eval(f"{cfg.env} {cfg.method} seed {cfg.seed} ({checkpoint} checkpoint, iteration "
+                f"{state.get('iteration', '?')})", {"episodes": episodes, **stats}, as_json)
 
 
 @app.command()
@@ -456,20 +494,35 @@ def llm_agree(
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Console entry point: click's usage errors become one line too."""
+    """Console entry point: usage errors, user errors and internal errors all end in one line.
+
+    ``--debug`` (anywhere on the command line, or ``IHAC_DEBUG=1``) re-raises an internal
+    error so its traceback is shown.
+    """
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args or os.environ.get("IHAC_DEBUG", "") not in ("", "0")
+    args = [a for a in args if a != "--debug"]
     try:
-        code = app(args=argv, standalone_mode=False, prog_name="ihac")
+        code = app(args=args, standalone_mode=False, prog_name="ihac")
         return code if isinstance(code, int) else 0
     except click_exc.UsageError as exc:
         cmd = exc.ctx.command_path if exc.ctx else "ihac"
         typer.echo(f"error: {exc.format_message()} (see '{cmd} --help')", err=True)
         return 2
-    except click_exc.Abort:
-        typer.echo("aborted", err=True)
-        return 130
     except click_exc.ClickException as exc:
         typer.echo(f"error: {exc.format_message()}", err=True)
         return exc.exit_code
+    except (typer.Abort, KeyboardInterrupt):
+        typer.echo("aborted", err=True)
+        return 130
+    except typer.Exit as exc:
+        return exc.exit_code
+    except Exception as exc:
+        if debug:
+            raise
+        typer.echo(f"internal error: {exc.__class__.__name__}: {str(exc).splitlines()[0] if str(exc) else ''}; "
+                   "rerun with --debug for the traceback", err=True)
+        return 1
 
 
 if __name__ == "__main__":

@@ -77,8 +77,9 @@ class TrainConfig:
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
     encoder: str = "ego"  # memory-map input to the MLPs: ego (agent-centred) | flat (algos/networks.py)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
-    eval_episodes: int = 5  # held-out episodes per evaluation, seeds eval_seed + k
-    eval_seed: int = 1_000_000  # far from training seeds, so evaluation layouts are held out
+    eval_episodes: int = 5  # held-out layouts per evaluation, drawn afresh each time (evaluate.py)
+    final_eval_episodes: int = 200  # the fixed final test set, played by the last and the best checkpoint
+    eval_seed: int = 1_000_000  # held-out layouts are reset seeds eval_seed + [0, 10^6); training never uses them
     eval_deterministic: bool = False  # argmax actions instead of sampling in evaluation
     checkpoint_every: int = 10  # iterations between checkpoints (resume granularity)
     torch_threads: int = 1  # small MLPs run fastest single-threaded
@@ -137,9 +138,12 @@ class TrainConfig:
             self.variant = match
         if not 0 < self.pretrain_fraction < 1:
             raise UserError(f"pretrain_fraction (p) must be in (0, 1), got {self.pretrain_fraction}")
-        for name in ("lambda_init", "lambda_decay", "lambda_fixed", "alpha", "teacher_smoothing", "teacher_noise"):
+        for name in ("lambda_init", "lambda_decay", "lambda_fixed", "alpha", "teacher_noise"):
             if not 0 <= getattr(self, name) <= 1:
                 raise UserError(f"{name} must be in [0, 1], got {getattr(self, name)}")
+        if not 0 < self.teacher_smoothing < 1:
+            # 0 leaves π_LLM one-hot (infinite KL, NaN probabilities); 1 ignores the teacher.
+            raise UserError(f"teacher_smoothing must be in (0, 1), got {self.teacher_smoothing}")
         if self.lambda_interval <= 0 or self.llm_samples <= 0 or self.llm_max_tokens <= 0:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
         if self.llm_backend not in ("local", "openai", "oracle"):
@@ -149,7 +153,7 @@ class TrainConfig:
         if self.encoder not in ENCODERS:
             raise UserError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         positive = ("iterations", "num_envs", "trajectories_per_iteration", "epochs", "minibatch_size",
-                    "hidden", "eval_every", "eval_episodes", "checkpoint_every", "torch_threads")
+                    "hidden", "eval_every", "eval_episodes", "final_eval_episodes", "checkpoint_every", "torch_threads")
         for name in positive:
             if getattr(self, name) <= 0:
                 raise UserError(f"{name} must be a positive integer, got {getattr(self, name)}")
@@ -164,6 +168,8 @@ class TrainConfig:
                 raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.seed < 0 or self.eval_seed < 0:
             raise UserError("seeds must be non-negative integers")
+        if self.final_eval_episodes > 100_000 or self.eval_episodes > 100_000:
+            raise UserError("eval_episodes and final_eval_episodes are at most 100000 (the held-out seed ranges)")
         return self
 
     def to_dict(self) -> dict[str, Any]:

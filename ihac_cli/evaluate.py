@@ -1,23 +1,71 @@
-"""Evaluation on held-out seeds: a trained policy, or the expert driving the ActionNet."""
+"""Evaluation on held-out layouts: a trained policy, or the expert driving the ActionNet.
+
+The evaluation protocol (README, "Evaluation protocol"): every held-out layout is a reset
+seed ``eval_seed + k``. The first ``FINAL_RANGE`` of them are the fixed final test set
+(``final_eval_episodes`` of them are played by every run at its end, for the last and the
+best checkpoint, so methods are compared on the same layouts); the evaluations during
+training draw ``eval_episodes`` layouts afresh from the rest, deterministically from the
+(run seed, iteration), as the paper's "5 randomly generated testing seeds". No training
+episode starts from a seed in this range (``trainer.env_seeds``).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import math
+from collections.abc import Callable, Sequence
 
 import numpy as np
 import torch
 
 from .envs import Task
 
+#: Seeds eval_seed + [0, FINAL_RANGE) hold the final test set; periodic evaluations draw from
+#: eval_seed + [FINAL_RANGE, HELD_OUT_RANGE).
+FINAL_RANGE = 100_000
+HELD_OUT_RANGE = 1_000_000
 
-def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int, seed: int) -> dict[str, float]:
-    """Play ``episodes`` episodes with seeds ``seed, seed + 1, ...``; mean/std of the
-    episode length (failures count at their full length), return and success."""
+
+def final_seeds(eval_seed: int, episodes: int) -> list[int]:
+    """The fixed final test set: the same layouts for every run with this eval_seed."""
+    if episodes > FINAL_RANGE:
+        raise ValueError(f"at most {FINAL_RANGE} final evaluation episodes")
+    return [eval_seed + k for k in range(episodes)]
+
+
+def periodic_seeds(eval_seed: int, run_seed: int, iteration: int, episodes: int) -> list[int]:
+    """Layouts for the evaluation after ``iteration``: drawn afresh every time, reproducibly."""
+    rng = np.random.default_rng([run_seed, iteration, 0x1E7A])
+    picks = rng.choice(HELD_OUT_RANGE - FINAL_RANGE, size=episodes, replace=False)
+    return [eval_seed + FINAL_RANGE + int(k) for k in picks]
+
+
+def summarize(lengths: Sequence[int], returns: Sequence[float], successes: Sequence[bool]) -> dict[str, float]:
+    """Mean/std of episode length (failures count at their full length) and return, the
+    success rate with its standard error, and the mean length of the successful episodes."""
+    n = len(lengths)
+    ok = [steps for steps, s in zip(lengths, successes) if s]
+    rate = float(np.mean(successes))
+    return {
+        "avg_steps": float(np.mean(lengths)),
+        "std_steps": float(np.std(lengths)),
+        "avg_steps_success": float(np.mean(ok)) if ok else math.nan,
+        "avg_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "success_rate": rate,
+        "success_se": math.sqrt(rate * (1 - rate) / n) if n else math.nan,
+    }
+
+
+def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int = 0, seed: int = 0,
+                 seeds: Sequence[int] | None = None) -> dict[str, float]:
+    """Play one episode per seed (``seeds``, or ``seed, seed + 1, ...`` for ``episodes``) with a
+    per-observation chooser (the expert, a teacher)."""
+    seeds = list(seeds) if seeds is not None else [seed + k for k in range(episodes)]
     env = task.make_env()
     lengths, returns, successes = [], [], []
     try:
-        for k in range(episodes):
-            obs, _ = env.reset(seed=seed + k)
+        for s in seeds:
+            obs, _ = env.reset(seed=s)
             total, steps, done, info = 0.0, 0, False, {}
             while not done:
                 obs, reward, terminated, truncated, info = env.step(choose(obs))
@@ -26,31 +74,53 @@ def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int,
                 done = terminated or truncated
             lengths.append(steps)
             returns.append(total)
-            successes.append(float(task.is_success(info)))
+            successes.append(task.is_success(info))
     finally:
         env.close()
-    return {
-        "avg_steps": float(np.mean(lengths)),
-        "std_steps": float(np.std(lengths)),
-        "avg_return": float(np.mean(returns)),
-        "std_return": float(np.std(returns)),
-        "success_rate": float(np.mean(successes)),
-    }
+    return summarize(lengths, returns, successes)
 
 
-def policy_chooser(net: torch.nn.Module, deterministic: bool, sample_seed: int) -> Callable[[np.ndarray], int]:
-    """Action choice of a trained actor; sampling uses its own generator so evaluating never
-    disturbs the training run's random streams."""
+@torch.no_grad()
+def evaluate_policy(task: Task, net: torch.nn.Module, seeds: Sequence[int], deterministic: bool = False,
+                    sample_seed: int = 0, batch: int = 16) -> dict[str, float]:
+    """The student alone on one episode per seed, ``batch`` episodes at a time through one
+    forward pass; sampling uses its own generator, so evaluating never disturbs the training
+    run's random streams. Results depend only on the arguments."""
     gen = torch.Generator().manual_seed(sample_seed)
+    seeds = list(seeds)
+    envs = [task.make_env() for _ in range(min(batch, len(seeds)))]
+    lengths, returns, successes = [0] * len(seeds), [0.0] * len(seeds), [False] * len(seeds)
+    try:
+        slots: list[tuple[int, np.ndarray] | None] = [None] * len(envs)  # (episode index, obs)
+        queue = iter(range(len(seeds)))
 
-    @torch.no_grad()
-    def choose(obs: np.ndarray) -> int:
-        logits, _ = net(torch.from_numpy(obs[None]))
-        if deterministic:
-            return int(logits.argmax(-1))
-        return int(torch.multinomial(torch.softmax(logits, -1), 1, generator=gen))
+        def start(j: int) -> None:
+            k = next(queue, None)
+            slots[j] = None if k is None else (k, envs[j].reset(seed=seeds[k])[0])
 
-    return choose
+        for j in range(len(envs)):
+            start(j)
+        while any(slot is not None for slot in slots):
+            live = [j for j, slot in enumerate(slots) if slot is not None]
+            logits, _ = net(torch.from_numpy(np.stack([slots[j][1] for j in live])))
+            if deterministic:
+                actions = logits.argmax(-1)
+            else:
+                actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=gen).squeeze(-1)
+            for j, action in zip(live, actions.tolist()):
+                k = slots[j][0]
+                obs, reward, terminated, truncated, info = envs[j].step(action)
+                lengths[k] += 1
+                returns[k] += float(reward)
+                if terminated or truncated:
+                    successes[k] = task.is_success(info)
+                    start(j)
+                else:
+                    slots[j] = (k, obs)
+    finally:
+        for env in envs:
+            env.close()
+    return summarize(lengths, returns, successes)
 
 
 def expert_chooser(task: Task) -> Callable[[np.ndarray], int]:

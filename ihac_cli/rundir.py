@@ -27,6 +27,9 @@ from .errors import UserError
 
 CONFIG, METRICS, EVAL, RESULT = "config.json", "metrics.csv", "eval.csv", "result.json"
 LATEST, BEST = "checkpoints/latest.pt", "checkpoints/best.pt"
+#: The latest checkpoint's weights alone, loadable with ``weights_only=True`` (``ihac eval``);
+#: latest.pt also pickles the envs, so only ``--resume`` of one's own run reads it.
+LATEST_WEIGHTS = "checkpoints/latest-weights.pt"
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:

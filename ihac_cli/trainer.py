@@ -27,12 +27,13 @@ from rich.progress import (
 
 from . import rundir
 from .algos.ihac import distill_coef, sampling_lambda, update_il
+from .algos.networks import ActorCritic
 from .algos.ppo import PPO, RolloutState
 from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task
 from .errors import UserError
-from .evaluate import policy_chooser, run_episodes
+from .evaluate import HELD_OUT_RANGE, evaluate_policy, final_seeds, periodic_seeds
 from .llm.cache import default_cache_dir
 from .llm.gateway import Gateway, LLMSettings
 from .llm.ledger import COLUMNS as LEDGER_COLUMNS
@@ -44,15 +45,22 @@ METRIC_COLUMNS = [
     "il_policy_kl", "il_td_loss", "lambda", "distill_coef",
     *(f"llm_{c}" for c in LEDGER_COLUMNS), "steps_per_second", "time_s",
 ]
-EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_return", "std_return",
-                "success_rate"]
+EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_steps_success", "avg_return",
+                "std_return", "success_rate", "success_se"]
 #: Columns that depend on the machine's speed, not on the seed.
 TIMING_COLUMNS = ("steps_per_second", "time_s", "llm_seconds")
 
 
-def env_seeds(seed: int, n: int) -> list[int]:
-    """Distinct, reproducible per-env seeds (seed 0 is a seed like any other)."""
-    return [int(s.generate_state(1)[0]) for s in np.random.SeedSequence(seed).spawn(n)]
+def env_seeds(seed: int, n: int, held_out: tuple[int, int] | None = None) -> list[int]:
+    """Distinct, reproducible per-env seeds (seed 0 is a seed like any other), none inside the
+    ``held_out`` range [lo, hi) of evaluation layouts."""
+    out = []
+    for child in np.random.SeedSequence(seed).spawn(n):
+        value = int(child.generate_state(1)[0])
+        while held_out and held_out[0] <= value < held_out[1]:
+            value = int(child.spawn(1)[0].generate_state(1)[0])
+        out.append(value)
+    return out
 
 
 def make_vector_env(task: Task, n: int, envs: list | None = None) -> SyncVectorEnv:
@@ -126,7 +134,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= prog.iteration]
     else:
         envs = make_vector_env(task, cfg.num_envs)
-        obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs))
+        obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs, (cfg.eval_seed, cfg.eval_seed + HELD_OUT_RANGE)))
         state = RolloutState(obs=obs, ep_return=np.zeros(cfg.num_envs, np.float32),
                              ep_length=np.zeros(cfg.num_envs, np.int64))
 
@@ -134,6 +142,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         # CSVs first, then the checkpoint: on resume, rows beyond it are simply dropped.
         rundir.atomic_write_csv(run_dir / rundir.METRICS, metrics, METRIC_COLUMNS)
         rundir.atomic_write_csv(run_dir / rundir.EVAL, evals, EVAL_COLUMNS)
+        rundir.atomic_torch_save(run_dir / rundir.LATEST_WEIGHTS, {"net": algo.net.state_dict(),
+                                                                   "iteration": prog.iteration})
         rundir.atomic_torch_save(ckpt_path, {
             "algo": algo.state_dict(), "envs": envs.envs, "rollout": state, "progress": prog.__dict__,
         })
@@ -175,8 +185,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             last = prog.iteration == cfg.iterations
             evaluated = prog.iteration % cfg.eval_every == 0 or last
             if evaluated:
-                ev = run_episodes(task, policy_chooser(algo.net, cfg.eval_deterministic, cfg.seed * 100_003 + prog.iteration),
-                                  cfg.eval_episodes, cfg.eval_seed)
+                ev = evaluate_policy(task, algo.net, periodic_seeds(cfg.eval_seed, cfg.seed, prog.iteration, cfg.eval_episodes),
+                                     cfg.eval_deterministic, sample_seed=cfg.seed * 100_003 + prog.iteration)
                 prog.last_eval = {"iteration": prog.iteration, "env_steps": prog.env_steps, "episodes": prog.episodes, **ev}
                 evals.append(prog.last_eval)
                 if _better(ev, prog.best):
@@ -189,6 +199,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 f"{guided}success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "
                 f"{stats.steps / dt:,.0f} steps/s"))
     envs.close()
+    final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
 
     result = {
         "status": "finished",
@@ -200,6 +211,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "episodes": prog.episodes,
         "final_eval": prog.last_eval,
         "best_eval": prog.best,
+        # The last and the best checkpoint on the fixed final test set (the report's "final").
+        "final_test": final_test,
+        "best_test": best_test,
+        "switch": _switch_summary(metrics, n_il),
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
@@ -209,6 +224,40 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     }
     rundir.atomic_write_json(run_dir / rundir.RESULT, result)
     return result
+
+
+def final_tests(cfg: TrainConfig, task: Task, net: ActorCritic, obs_shape: tuple[int, ...], run_dir: Path,
+                prog: Progressive) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The last and the best checkpoint on the fixed final test set (``final_eval_episodes``
+    layouts, the same for every run with this eval_seed)."""
+    seeds = final_seeds(cfg.eval_seed, cfg.final_eval_episodes)
+    sample_seed = cfg.seed * 100_003 + 99_991
+    final = {"checkpoint": "latest", "iteration": prog.iteration, "env_steps": prog.env_steps,
+             **evaluate_policy(task, net, seeds, cfg.eval_deterministic, sample_seed)}
+    final["episodes"] = len(seeds)
+    best_iter = (prog.best or {}).get("iteration")
+    if best_iter is None or best_iter == prog.iteration or not (run_dir / rundir.BEST).exists():
+        return final, {**final, "checkpoint": "best"}
+    best_net = ActorCritic(obs_shape, task.n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
+    best_net.load_state_dict(torch.load(run_dir / rundir.BEST, weights_only=True)["net"])
+    best = {"checkpoint": "best", "iteration": best_iter, "env_steps": prog.best["env_steps"],
+            **evaluate_policy(task, best_net, seeds, cfg.eval_deterministic, sample_seed), "episodes": len(seeds)}
+    return final, best
+
+
+def _switch_summary(metrics: list[dict[str, Any]], n_il: int) -> dict[str, Any] | None:
+    """IHAC's hand-over from phase I to phase II: the last phase-I and first phase-II rows'
+    policy entropy, training success and (phase II) value loss."""
+    if not n_il or len(metrics) <= n_il:
+        return None
+    def num(row: dict[str, Any], key: str) -> float | None:
+        value = row.get(key)  # rows read back on resume are strings
+        return None if value in (None, "") else float(value)
+
+    last_il, first_rl = metrics[n_il - 1], metrics[n_il]
+    return {"iteration": n_il, "entropy_end_il": num(last_il, "entropy"), "entropy_start_rl": num(first_rl, "entropy"),
+            "train_success_end_il": num(last_il, "success_rate"), "train_success_start_rl": num(first_rl, "success_rate"),
+            "value_loss_start_rl": num(first_rl, "value_loss")}
 
 
 def _progress_bar(enabled: bool) -> Progress:

@@ -58,7 +58,7 @@ def eq1_loss(cfg: TrainConfig, net: ActorCritic, target: ActorCritic, obs: torch
     logp = torch.log_softmax(logits, -1)
     policy_kl = kl(logp, torch.log(llm_probs)).mean()
     loss = (1 - cfg.alpha) * policy_kl
-    parts = {"il_policy_kl": policy_kl.item()}
+    parts = {"il_policy_kl": policy_kl.item(), "entropy": -(logp.exp() * logp).sum(-1).mean().item()}
     if train_value:
         with torch.no_grad():
             t_logits, t_q = target.forward_q(next_obs)

@@ -34,6 +34,11 @@ class RolloutState:
     obs: np.ndarray
     ep_return: np.ndarray
     ep_length: np.ndarray
+    #: π_LLM of ``obs`` where a rollout's end already asked the teacher about it (IHAC's
+    #: phase I needs π_LLM(s') of the last step); the next rollout reuses these answers, so
+    #: each teacher query is asked and counted once.
+    teacher_probs: np.ndarray | None = None
+    teacher_known: np.ndarray | None = None
 
 
 @dataclass
@@ -93,7 +98,7 @@ class PPO:
         with_next = buf.with_next and teacher is not None
         prev_open = None  # envs whose step t-1 continued into this step's obs
         while len(stats.returns) < cfg.trajectories_per_iteration:
-            llm = torch.from_numpy(teacher.batch(state.obs)) if teacher is not None else None
+            llm = torch.from_numpy(self._ask_teacher(teacher, state)) if teacher is not None else None
             if with_next and prev_open is not None:
                 buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]
             actions, logprobs, values, enc = self.act(state.obs, llm, lam)
@@ -134,12 +139,28 @@ class PPO:
             state.obs = next_obs
         if with_next and prev_open is not None and prev_open.any():
             idx = prev_open.nonzero().squeeze(-1).numpy()
-            buf.next_llm_probs[buf.size - 1][prev_open] = torch.from_numpy(teacher.batch(state.obs[idx]))
+            answers = teacher.batch(state.obs[idx])
+            buf.next_llm_probs[buf.size - 1][prev_open] = torch.from_numpy(answers)
+            state.teacher_probs = np.zeros((cfg.num_envs, answers.shape[1]), np.float32)
+            state.teacher_probs[idx] = answers
+            state.teacher_known = prev_open.numpy().copy()
         stats.steps = buf.size * cfg.num_envs
         with torch.no_grad():
             last_values = self.net.value(torch.from_numpy(state.obs))
         buf.compute_returns_and_advantages(last_values, cfg.gamma, cfg.gae_lambda)
         return stats
+
+    @staticmethod
+    def _ask_teacher(teacher: Any, state: RolloutState) -> np.ndarray:
+        """π_LLM of the current observations, reusing what the previous rollout's end asked."""
+        known = state.teacher_known
+        if known is None or not known.any():
+            return teacher.batch(state.obs)
+        probs = state.teacher_probs.copy()
+        if not known.all():
+            probs[~known] = teacher.batch(state.obs[~known])
+        state.teacher_probs = state.teacher_known = None
+        return probs
 
     # --- learning -------------------------------------------------------------------
     def update(self, distill_coef: float = 0.0) -> dict[str, float]:
