@@ -115,3 +115,39 @@ def test_main_turns_usage_errors_into_one_line(capsys, argv, needle):
     lines = captured.err.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0]
     assert "Traceback" not in captured.err
+
+
+def test_an_internal_error_is_one_line_and_debug_shows_the_traceback(monkeypatch, capsys, tmp_path):
+    import ihac_cli.trainer
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom\nsecond line")
+
+    monkeypatch.setattr(ihac_cli.trainer, "train", boom)
+    argv = ["train", "--env", "SDK", "--runs-dir", str(tmp_path), "--quiet"]
+    assert main(argv) == 1
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert lines[-1] == "internal error: RuntimeError: boom; rerun with --debug for the traceback"
+    assert not any("Traceback" in line for line in lines)
+    with pytest.raises(RuntimeError, match="boom"):
+        main([*argv, "--run-name", "again", "--debug"])
+
+
+def test_teacher_smoothing_must_be_strictly_between_zero_and_one(tmp_path):
+    for value in ("0", "1"):
+        result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path), "--set", f"teacher_smoothing={value}"])
+        assert result.exit_code == 2 and "teacher_smoothing must be in (0, 1)" in result.output
+
+
+def test_gymnasium_ids_work_in_a_fresh_interpreter():
+    import subprocess
+    import sys
+
+    code = ("import gymnasium as gym\n"
+            "env = gym.make('ihac_cli:ihac/KeyInBox-v0')\n"  # gymnasium imports the module itself
+            "import ihac_cli\n"
+            "for name in ('SimpleDoorKey', 'TwoDoorKey', 'KeyInBox', 'RandomBoxKey'):\n"
+            "    gym.make(f'ihac/{name}-v0').reset(seed=0)\n"
+            "print('ok')\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr

@@ -15,7 +15,7 @@ from ihac_cli.trainer import TIMING_COLUMNS
 
 runner = CliRunner()
 TINY = ["--num-envs", "2", "--quiet", "--set", "trajectories_per_iteration=2", "--set", "eval_every=100",
-        "--set", "eval_episodes=1"]
+        "--set", "eval_episodes=1", "--set", "final_eval_episodes=2"]
 
 
 def _train(tmp_path, name, *args):

@@ -156,11 +156,13 @@ def test_shipped_grids_resolve_by_name(tmp_path):
     table1 = runner.invoke(app, ["sweep", "--grid", "table1", "--runs-dir", str(tmp_path), "--dry-run"])
     assert table1.exit_code == 0, table1.output
     flat = "".join(table1.output.split())  # rich wraps the title at 80 columns
-    assert "sweeps/sweep-table1(60runs)" in flat and "│TwoDoorKey│llm4teach│4│" in flat
+    assert "sweeps/sweep-table1(80runs)" in flat and "│5000│TwoDoorKey│llm4teach│4│" in flat
+    short = runner.invoke(app, ["sweep", "--grid", "table1-500", "--runs-dir", str(tmp_path), "--dry-run"])
+    assert short.exit_code == 0 and "(60 runs)" in short.output
     ppo = runner.invoke(app, ["sweep", "--grid", "table1-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
     assert ppo.exit_code == 0 and "(20 runs)" in ppo.output
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
-    assert missing.exit_code == 2 and "shipped grids: table1, table1-ppo" in missing.output
+    assert missing.exit_code == 2 and "shipped grids: table1, table1-500, table1-ppo" in missing.output
     assert not list(tmp_path.iterdir())
 
 
@@ -169,7 +171,7 @@ def test_only_runs_part_of_a_grid(tmp_path):
                                "--only", "method=ihac", "--runs-dir", str(tmp_path), "--dry-run"])
     assert part.exit_code == 0, part.output
     flat = "".join(part.output.split())
-    assert "(4runs)" in flat and "│TwoDoorKey│1│" in flat and "SimpleDoorKey" not in flat and "llm4teach" not in flat
+    assert "(4runs)" in flat and "│5000│TwoDoorKey│1│" in flat and "SimpleDoorKey" not in flat and "llm4teach" not in flat
     for only, needle in (("lr=1", "not a field of this grid; its fields: env, method, seed"),
                          ("seed=9", "selects no run"), ("env", "--only expects FIELD=V1,V2"),
                          ("env=NoSuch", "unknown env")):
