@@ -136,7 +136,7 @@ def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
     minutes = result["train_time_s"] / 60
     lines = [f"{cfg.env} {cfg.variant or cfg.method} seed {cfg.seed}: {result['iterations']} iterations, "
              f"{result['env_steps']:,} env steps, {minutes:.1f} min",
-             f"  final test, last checkpoint ({final['episodes']} held-out layouts): {test_line(final)}"]
+             f"  final test, last checkpoint ({final['test_episodes']} held-out layouts): {test_line(final)}"]
     if best.get("iteration") != final.get("iteration"):
         lines.append(f"  best checkpoint (iteration {best['iteration']}) on the same layouts: {test_line(best)}")
     led = result.get("llm") or {}
@@ -238,6 +238,8 @@ def report(
     env: Annotated[str | None, typer.Option("--env", "-e", help="Only this task.")] = None,
     method: Annotated[str | None, typer.Option(help="Only this method.")] = None,
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (its directory name).")] = None,
+    smooth: Annotated[int, typer.Option(min=1, envvar="IHAC_REPORT_SMOOTH",
+                                        help="Curves: moving average over this many evaluations (1 = raw).")] = 1,
 ) -> None:
     """The paper's tables (CSV + Markdown) and curves (PNG) from finished runs, beside the paper's figures."""
     from . import report as rep
@@ -248,7 +250,7 @@ def report(
         env = get_task(env).name
     if method and method.lower() not in METHODS:
         raise UserError(f"unknown --method {method!r}; valid: {', '.join(METHODS)}")
-    built = rep.build(runs, out_dir, env, method, sweep)
+    built = rep.build(runs, out_dir, env, method, sweep, smooth=smooth)
     found = built["found"]
     for path, why in found.skipped:
         err.print(f"skipped {path}: {why}", markup=False, soft_wrap=True)

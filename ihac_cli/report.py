@@ -156,7 +156,15 @@ def _ms(values: list[float], digits: int = 2) -> str:
 
 
 def _final(run: Run, name: str) -> float:
-    return float(run.evals[-1][name])
+    """A run's final figure: its last checkpoint on the fixed final test set (result.json's
+    ``final_test``), or its last evaluation where the run has no such test."""
+    test = run.result.get("final_test") or {}
+    value = test.get(name, run.evals[-1].get(name, "nan"))
+    return float("nan") if value in (None, "") else float(value)
+
+
+def _has(run: Run, name: str) -> bool:
+    return name in (run.result.get("final_test") or {}) or name in run.evals[-1]
 
 
 def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
@@ -168,7 +176,7 @@ def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
 
 #: Config fields that do not make two runs different experiments; a group spans its seeds.
 NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
-                           "llm_max_retries", "llm_base_url"})
+                           "llm_max_retries", "llm_base_url", "final_eval_episodes"})
 
 
 def _setting(run: Run) -> tuple[tuple[str, str], ...]:
@@ -198,8 +206,17 @@ def _experiments(runs: list[Run], key) -> list[tuple[Any, str, list[Run]]]:
 def _metric_row(runs: list[Run], columns: tuple[ReportColumn, ...]) -> dict[str, str]:
     row = {"seeds": str(len(runs))}
     for col in columns:
-        values = [_final(r, col.eval_field) for r in runs if col.eval_field in r.evals[-1]]
+        values = [_final(r, col.eval_field) for r in runs if _has(r, col.eval_field)]
         row[col.name] = _ms(values, col.digits)
+    tests = [r.result.get("final_test") for r in runs]
+    if all(tests):
+        # The final test's size and the mean standard error of the per-run success rates.
+        row["test_episodes"] = str(tests[0]["test_episodes"]) if len({t["test_episodes"] for t in tests}) == 1 else "mixed"
+        row["success_se"] = f"{np.mean([t['success_se'] for t in tests]):.3f}"
+        ok = [t["avg_steps_success"] for t in tests if t.get("avg_steps_success") == t.get("avg_steps_success")]
+        row["avg_steps_success"] = _ms([float(x) for x in ok], 1) if ok else ""
+    else:
+        row["test_episodes"] = "last eval" if not any(tests) else "mixed"
     row["tokens_billed"] = f"{np.mean([r.result.get('llm', {}).get('billed_tokens', 0) for r in runs]):.3g}"
     row["tokens_requested"] = f"{np.mean([r.result.get('llm', {}).get('requested_tokens', 0) for r in runs]):.3g}"
     return row
@@ -327,11 +344,22 @@ def write_table(out_dir: Path, name: str, rows: list[dict[str, str]]) -> None:
     rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
 
 
-def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves") -> list[Path]:
+def moving_average(y: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over the last ``window`` points along the last axis (fewer at the start)."""
+    if window <= 1:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0, axis=-1), axis=-1)
+    idx = np.arange(1, y.shape[-1] + 1)
+    lo = np.maximum(idx - window, 0)
+    return (c[..., idx] - c[..., lo]) / (idx - lo)
+
+
+def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", smooth: int = 1) -> list[Path]:
     """Success, return and episode length of the evaluations vs iteration and vs env steps,
     one figure per task, one line per label (mean, band = ± std over seeds), a dashed line at
-    IHAC's IL -> RL switch. Files: ``<name>-<task>.png``, or ``<name>.png`` when the name
-    already holds the task."""
+    IHAC's IL -> RL switch. ``smooth`` > 1 draws each seed's trailing moving average over that
+    many evaluations, with the raw mean faint behind it. Files: ``<name>-<task>.png``, or
+    ``<name>.png`` when the name already holds the task."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -347,14 +375,17 @@ def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves") 
                     n = min(len(r.evals) for r in group)
                     x = np.array([float(group[0].evals[i][x_name]) for i in range(n)]) if x_name == "iteration" else \
                         np.mean([[float(r.evals[i][x_name]) for i in range(n)] for r in group], axis=0)
-                    y = np.array([[float(r.evals[i][metric]) for i in range(n)] for r in group])
+                    raw = np.array([[float(r.evals[i][metric]) for i in range(n)] for r in group])
+                    y = moving_average(raw, smooth)
                     ax = axes[row, col]
                     line, = ax.plot(x, y.mean(0), label=f"{label} (n={len(group)})")
+                    if smooth > 1:
+                        ax.plot(x, raw.mean(0), color=line.get_color(), alpha=0.25, linewidth=0.7)
                     ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), alpha=0.2, color=line.get_color())
                     switch = group[0].result.get("phase_switch_iteration")
                     if switch and x_name == "iteration":
                         ax.axvline(switch, linestyle="--", color=line.get_color(), linewidth=1)
-                    ax.set_title(f"{task}: {title}")
+                    ax.set_title(f"{task}: {title}" + (f" (moving average of {smooth})" if smooth > 1 else ""))
                     ax.set_xlabel(x_name.replace("_", " "))
         axes[0, 0].legend(fontsize="small")
         fig.tight_layout()
@@ -383,7 +414,7 @@ def _curve_labels(runs: list[Run]) -> dict[int, str]:
 
 
 def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | None = None,
-          sweep: str | None = None) -> dict[str, Any]:
+          sweep: str | None = None, smooth: int = 1) -> dict[str, Any]:
     found = collect(runs_dir, env, method, sweep)
     out_dir.mkdir(parents=True, exist_ok=True)
     sensitivity = {id(r) for r in _sweep_runs(found.finished, "sensitivity")}
@@ -397,12 +428,12 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
     plain = [r for r in found.finished if not _grid_study(r)]
     if plain:
         labels = _curve_labels(plain)
-        figures += plot_curves(plain, out_dir, lambda r: labels[id(r)])
+        figures += plot_curves(plain, out_dir, lambda r: labels[id(r)], smooth=smooth)
 
     def swept(r: Run) -> str:
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
 
     for kind, label_of in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
-            figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir)
+            figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir, smooth=smooth)
     return {"found": found, "tables": tables, "figures": figures}

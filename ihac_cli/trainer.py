@@ -234,14 +234,14 @@ def final_tests(cfg: TrainConfig, task: Task, net: ActorCritic, obs_shape: tuple
     sample_seed = cfg.seed * 100_003 + 99_991
     final = {"checkpoint": "latest", "iteration": prog.iteration, "env_steps": prog.env_steps,
              **evaluate_policy(task, net, seeds, cfg.eval_deterministic, sample_seed)}
-    final["episodes"] = len(seeds)
+    final["test_episodes"] = len(seeds)
     best_iter = (prog.best or {}).get("iteration")
     if best_iter is None or best_iter == prog.iteration or not (run_dir / rundir.BEST).exists():
         return final, {**final, "checkpoint": "best"}
     best_net = ActorCritic(obs_shape, task.n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
     best_net.load_state_dict(torch.load(run_dir / rundir.BEST, weights_only=True)["net"])
     best = {"checkpoint": "best", "iteration": best_iter, "env_steps": prog.best["env_steps"],
-            **evaluate_policy(task, best_net, seeds, cfg.eval_deterministic, sample_seed), "episodes": len(seeds)}
+            **evaluate_policy(task, best_net, seeds, cfg.eval_deterministic, sample_seed), "test_episodes": len(seeds)}
     return final, best
 
 

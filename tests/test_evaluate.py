@@ -68,7 +68,7 @@ def test_a_finished_run_carries_its_final_and_best_test(tmp_path, tiny_train_arg
     res = json.loads((run / "result.json").read_text())
     for key in ("final_test", "best_test"):
         test = res[key]
-        assert test["episodes"] == 3 and 0 <= test["success_rate"] <= 1 and "success_se" in test
+        assert test["test_episodes"] == 3 and 0 <= test["success_rate"] <= 1 and "success_se" in test
     assert res["final_test"]["checkpoint"] == "latest" and res["final_test"]["iteration"] == 3
     assert "final test, last checkpoint (3 held-out layouts)" in result.output
     assert f"next: ihac eval {run}" in result.output

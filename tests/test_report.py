@@ -11,9 +11,11 @@ from ihac_cli.cli import app
 
 runner = CliRunner()
 TINY = ["--num-envs", "2", "--quiet", "--iterations", "2", "--llm", "oracle", "--set", "trajectories_per_iteration=2",
-        "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5"]
+        "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5",
+        "--set", "final_eval_episodes=4"]
 SWEEP = ["--iterations", "2", "--llm", "oracle", "--set", "num_envs=2", "--set", "trajectories_per_iteration=2",
-         "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5"]
+         "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "pretrain_fraction=0.5",
+         "--set", "final_eval_episodes=4"]
 
 
 @pytest.fixture(scope="module")
@@ -56,6 +58,11 @@ def test_report_writes_every_table_and_figure(runs, tmp_path):
         assert col in table1[0]
     assert table1[0]["paper_avg_step"] == "28.4 ± 9.7" and table1[0]["paper_avg_success_rate"] == "0.97 ± 0.06"
     assert " ± " in table1[0]["avg_return"]
+    # "Final" is the last checkpoint on the fixed final test set, not the last 1-episode evaluation.
+    tests = [json.loads((runs / f"SimpleDoorKey-ihac-seed{s}" / "result.json").read_text())["final_test"] for s in (0, 1)]
+    steps = [t["avg_steps"] for t in tests]
+    assert table1[0]["avg_step"] == f"{sum(steps) / 2:.1f} ± {abs(steps[0] - steps[1]) / 2:.1f}"
+    assert table1[0]["test_episodes"] == "4" and table1[0]["success_se"]
     ablation = _csv(tmp_path / "ablation.csv")
     assert [r["variant"] for r in ablation] == ["Base", "NP+NS+IL+TV"]
     assert [(r["prompt"], r["sampling"], r["il"]) for r in ablation] == [
@@ -95,7 +102,8 @@ def test_a_family_table_needs_only_its_columns_registered(runs, tmp_path, monkey
     result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path)])
     assert result.exit_code == 0, result.output
     rows = _csv(tmp_path / "extra.csv")
-    assert list(rows[0]) == ["task", "method", "teacher", "iterations", "setting", "seeds", "episodes", "avg_success_rate", "tokens_billed",
+    assert list(rows[0]) == ["task", "method", "teacher", "iterations", "setting", "seeds", "episodes", "avg_success_rate", "test_episodes",
+                             "success_se", "avg_steps_success", "tokens_billed",
                              "tokens_requested", "paper_episodes", "paper_avg_success_rate", "paper_tokens"]
     assert [r["method"] for r in rows] == ["IHAC", "PPO"] and " ± " in rows[0]["episodes"]
     assert not (tmp_path / "table1.csv").exists()
@@ -169,3 +177,19 @@ def test_runs_of_different_settings_are_never_averaged_together(runs, tmp_path):
     rows = [(r["iterations"], r["setting"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")]
     assert rows == [("2", "learning_rate=0.001", "2"), ("2", "learning_rate=0.01", "1"), ("3", "learning_rate=0.001", "1")]
     assert [r["setting"] for r in _csv(tmp_path / "out" / "tokens.csv")] == [s for _, s, _ in rows]
+
+
+def test_moving_average_is_trailing_and_keeps_the_length():
+    import numpy as np
+
+    from ihac_cli.report import moving_average
+
+    y = np.array([[0.0, 1.0, 2.0, 3.0], [4.0, 4.0, 4.0, 4.0]])
+    assert np.allclose(moving_average(y, 2), [[0.0, 0.5, 1.5, 2.5], [4.0, 4.0, 4.0, 4.0]])
+    assert moving_average(y, 1) is y
+
+
+def test_smoothed_curves_are_written(runs, tmp_path):
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--smooth", "3"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "curves-SimpleDoorKey.png").read_bytes().startswith(b"\x89PNG")
