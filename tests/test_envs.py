@@ -157,3 +157,27 @@ def test_memory_map_shows_the_carried_object_at_the_agent_cell():
     obs, *_ = env.step(0)
     x, y = u.agent_pos
     assert obs[x, y, 1] == OBJECT_TO_IDX["key"]
+
+
+@pytest.mark.parametrize("name", ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"])
+def test_fast_reveal_matches_minigrids_own_occlusion(name):
+    """The in-place visibility computation reveals exactly what MiniGrid's gen_obs_grid shows,
+    over random episodes (doors opened and closed, boxes toggled, keys carried)."""
+    from ihac_cli.envs import get_task
+
+    env = get_task(name).make_env().unwrapped
+    rng = np.random.default_rng(0)
+    checked = 0
+    for episode in range(12):
+        env.reset(seed=episode)
+        for _ in range(120):
+            before = env.memory.copy()
+            expected = env._reveal_minigrid()
+            env.memory[:] = before
+            env._reveal()
+            assert np.array_equal(env.memory, expected)
+            checked += 1
+            *_, terminated, truncated, _ = env.step(int(rng.integers(6)))
+            if terminated or truncated:
+                break
+    assert checked > 500

@@ -99,19 +99,65 @@ class MemoryMapEnv(MiniGridEnv):
         return obs
 
     def _reveal(self) -> None:
-        """Copy every cell the agent can see now (MiniGrid's occlusion) into the memory."""
+        """Copy every cell the agent can see now into the memory: MiniGrid's occlusion
+        (``gen_obs_grid`` + ``Grid.process_vis``) computed in place on the world grid, without
+        slicing and rotating Grid copies (which cost most of an env step; tests check the two
+        agree cell for cell)."""
+        ax, ay = self.agent_pos
+        dx, dy = self.dir_vec
+        rx, ry = self.right_vec
+        size, half = self.agent_view_size, self.agent_view_size // 2
+        tx, ty = ax + dx * (size - 1) - rx * half, ay + dy * (size - 1) - ry * half
+        width, height, cells = self.width, self.height, self.grid.grid
+        # Per view cell (vx, vy): the world cell's index (-1 beyond the map, which Grid.slice
+        # fills with walls) and whether it hides what lies behind it. Plain lists: this runs
+        # every step, and numpy indexing of single elements is slower than list indexing.
+        where = [[-1] * size for _ in range(size)]
+        opaque = [[True] * size for _ in range(size)]
+        for vx in range(size):
+            for vy in range(size):
+                x, y = tx + vx * rx - vy * dx, ty + vx * ry - vy * dy
+                if 0 <= x < width and 0 <= y < height:
+                    k = y * width + x
+                    cell = cells[k]
+                    where[vx][vy] = k
+                    opaque[vx][vy] = cell is not None and not cell.see_behind()
+        mask = [[False] * size for _ in range(size)]
+        mask[half][size - 1] = True
+        for j in range(size - 1, -1, -1):  # Grid.process_vis, row by row from the agent outwards
+            for i in range(0, size - 1):
+                if mask[i][j] and not opaque[i][j]:
+                    mask[i + 1][j] = True
+                    if j > 0:
+                        mask[i + 1][j - 1] = mask[i][j - 1] = True
+            for i in range(size - 1, 0, -1):
+                if mask[i][j] and not opaque[i][j]:
+                    mask[i - 1][j] = True
+                    if j > 0:
+                        mask[i - 1][j - 1] = mask[i][j - 1] = True
+        mem = self.memory
+        for vx in range(size):
+            for vy in range(size):
+                k = where[vx][vy]
+                if mask[vx][vy] and k >= 0:
+                    cell = cells[k]
+                    mem[k % width, k // width, :3] = cell.encode() if cell is not None else (EMPTY, 0, 0)
+
+    def _reveal_minigrid(self) -> np.ndarray:
+        """The memory MiniGrid's own ``gen_obs_grid`` would reveal now (the reference for tests)."""
         _, vis = self.gen_obs_grid()
         ax, ay = self.agent_pos
         dx, dy = self.dir_vec
         rx, ry = self.right_vec
         size, half = self.agent_view_size, self.agent_view_size // 2
         tx, ty = ax + dx * (size - 1) - rx * half, ay + dy * (size - 1) - ry * half
-        mem, grid = self.memory, self.grid
+        mem = self.memory.copy()
         for vx, vy in zip(*np.nonzero(vis)):
             x, y = tx + vx * rx - vy * dx, ty + vx * ry - vy * dy
             if 0 <= x < self.width and 0 <= y < self.height:
-                cell = grid.get(x, y)
+                cell = self.grid.get(x, y)
                 mem[x, y, :3] = cell.encode() if cell is not None else (EMPTY, 0, 0)
+        return mem
 
 
 def _beside_door(env: MemoryMapEnv, pos: tuple[int, int]) -> bool:
