@@ -94,6 +94,11 @@ class TrainConfig:
     kl_target_coef: float = 0.5  # eq. 1: coefficient of KL(π̄(s') || π_LLM(s')) in the Q target
     q_max: float = 2.0  # eq. 1: Q values and targets clipped to [-q_max, q_max]
     il_max_grad_norm: float = 0.5  # gradient clip in phase I
+    # --- IHAC's hand-over to phase II: opt-in remedies beyond the paper (issue: the switch) ---
+    critic_refit_epochs: int = 0  # at the end of phase I, refit V to the last rollout's returns (this many epochs)
+    critic_warmup: int = 0  # the first this-many phase-II iterations train the critic only
+    anchor_kl_coef: float = 0.0  # phase II adds coef · KL(π_θ ‖ π_phase-I), decaying linearly ...
+    anchor_kl_iterations: int = 0  # ... to 0 over this many phase-II iterations
     ks_init: float = 10.0  # LLM4Teach distillation weight, decreasing linearly ...
     ks_step: float = 0.005  # ... by this much per iteration ...
     ks_min: float = 0.1  # ... down to this
@@ -144,6 +149,17 @@ class TrainConfig:
         if not 0 < self.teacher_smoothing < 1:
             # 0 leaves π_LLM one-hot (infinite KL, NaN probabilities); 1 ignores the teacher.
             raise UserError(f"teacher_smoothing must be in (0, 1), got {self.teacher_smoothing}")
+        for name in ("critic_refit_epochs", "critic_warmup", "anchor_kl_iterations"):
+            if getattr(self, name) < 0:
+                raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.anchor_kl_coef < 0:
+            raise UserError(f"anchor_kl_coef must be >= 0, got {self.anchor_kl_coef}")
+        if self.anchor_kl_coef > 0 and self.anchor_kl_iterations == 0:
+            raise UserError("anchor_kl_coef needs anchor_kl_iterations > 0 (the phase-II iterations it decays over)")
+        remedies = self.critic_refit_epochs or self.critic_warmup or self.anchor_kl_coef
+        if remedies and self.switches.il == "off":
+            raise UserError("critic_refit_epochs, critic_warmup and anchor_kl_coef act at IHAC's switch to phase II; "
+                            f"--method {self.method} has no phase I")
         if self.lambda_interval <= 0 or self.llm_samples <= 0 or self.llm_max_tokens <= 0:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
         if self.llm_backend not in ("local", "openai", "oracle"):

@@ -42,7 +42,7 @@ from .llm.ledger import Ledger, LedgerRow
 METRIC_COLUMNS = [
     "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
     "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss",
-    "il_policy_kl", "il_td_loss", "lambda", "distill_coef",
+    "il_policy_kl", "il_td_loss", "refit_value_loss", "anchor_kl", "lambda", "distill_coef",
     *(f"llm_{c}" for c in LEDGER_COLUMNS), "steps_per_second", "time_s",
 ]
 EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_steps_success", "avg_return",
@@ -164,8 +164,15 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             if phase == "il":
                 losses = update_il(cfg, algo.net, algo.optimizer, algo.buffer, algo.shuffler,
                                    train_value=cfg.switches.il == "policy+value")
+                if it == n_il - 1:  # the last phase-I iteration: prepare the hand-over (opt-in)
+                    if cfg.critic_refit_epochs:
+                        losses.update(algo.refit_critic(state.obs, cfg.critic_refit_epochs))
+                    if cfg.anchor_kl_coef:
+                        algo.freeze_anchor()
             else:
-                losses = algo.update(ks)
+                since = it - n_il  # phase-II iterations before this one (n_il = 0 without phase I)
+                anchor = cfg.anchor_kl_coef * max(0.0, 1 - since / cfg.anchor_kl_iterations) if cfg.anchor_kl_coef else 0.0
+                losses = algo.update(ks, critic_only=bool(n_il) and since < cfg.critic_warmup, anchor_coef=anchor)
             led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import pytest
 import torch
 from typer.testing import CliRunner
 
@@ -16,7 +17,10 @@ from ihac_cli.trainer import TIMING_COLUMNS
 runner = CliRunner()
 ARGS = ["train", "--env", "SDK", "--seed", "3", "--num-envs", "2", "--quiet",
         "--set", "trajectories_per_iteration=3", "--set", "eval_every=4", "--set", "eval_episodes=2",
-        "--set", "checkpoint_every=2"]
+        "--set", "checkpoint_every=2", "--set", "final_eval_episodes=5"]
+# IHAC with every opt-in hand-over remedy: the frozen phase-I actor must survive a resume too.
+IHAC_REMEDIES = ["--method", "ihac", "--llm", "oracle", "--set", "pretrain_fraction=0.2", "--set", "critic_warmup=3",
+                 "--set", "critic_refit_epochs=2", "--set", "anchor_kl_coef=0.5", "--set", "anchor_kl_iterations=20"]
 
 
 def _rows(path):
@@ -43,9 +47,10 @@ def test_same_seed_and_config_give_identical_metrics(tmp_path):
     assert _rows(tmp_path / "c" / "metrics.csv") != _rows(a / "metrics.csv")
 
 
-def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path):
+@pytest.mark.parametrize("extra", [[], IHAC_REMEDIES], ids=["ppo", "ihac-remedies"])
+def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     iterations = "40"
-    proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, "--iterations", iterations,
+    proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, *extra, "--iterations", iterations,
                              "--runs-dir", str(tmp_path), "--run-name", "killed"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     run = tmp_path / "killed"
@@ -60,10 +65,15 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path):
     assert not (run / "result.json").exists(), "run finished before it could be killed"
     resumed = runner.invoke(app, ["train", "--resume", str(run), "--quiet"])
     assert resumed.exit_code == 0, resumed.output
-    whole = runner.invoke(app, [*ARGS, "--iterations", iterations, "--runs-dir", str(tmp_path), "--run-name", "whole"])
+    whole = runner.invoke(app, [*ARGS, *extra, "--iterations", iterations, "--runs-dir", str(tmp_path),
+                                "--run-name", "whole"])
     assert whole.exit_code == 0
     killed_rows = _rows(run / "metrics.csv")
     assert [int(r["iteration"]) for r in killed_rows] == list(range(1, int(iterations) + 1))
     assert killed_rows == _rows(tmp_path / "whole" / "metrics.csv")
     assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
     assert not list(run.rglob("*.tmp"))
+    import json
+
+    done = [json.loads((d / "result.json").read_text()) for d in (run, tmp_path / "whole")]
+    assert done[0]["final_test"] == done[1]["final_test"] and done[0]["best_test"] == done[1]["best_test"]

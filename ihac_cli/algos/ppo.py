@@ -8,6 +8,7 @@ episodes have ended (the paper counts iterations in trajectories), then runs
 
 from __future__ import annotations
 
+import copy
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,6 +73,7 @@ class PPO:
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
         self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order
+        self.anchor: ActorCritic | None = None  # π_phase-I for the opt-in anchor KL (freeze_anchor)
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
         capacity = math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
@@ -163,9 +165,12 @@ class PPO:
         return probs
 
     # --- learning -------------------------------------------------------------------
-    def update(self, distill_coef: float = 0.0) -> dict[str, float]:
+    def update(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0) -> dict[str, float]:
         """PPO epochs over the rollout; ``distill_coef`` > 0 adds LLM4Teach's
-        ks · CE(π_LLM, π_θ) with the stored π_LLM."""
+        ks · CE(π_LLM, π_θ) with the stored π_LLM. Two opt-in remedies for IHAC's hand-over
+        (beyond the paper): ``critic_only`` trains the critic alone (warm-up: the actor gets no
+        gradient at all), ``anchor_coef`` > 0 adds anchor_coef · KL(π_θ ‖ π_phase-I), π_phase-I
+        being the actor frozen at the end of phase I (``self.anchor``)."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
@@ -195,8 +200,17 @@ class PPO:
                 else:
                     value_loss = 0.5 * ((values - returns[idx]) ** 2).mean()
 
-                loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
-                if llm_probs is not None:
+                if critic_only:
+                    loss = cfg.value_coef * value_loss
+                else:
+                    loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+                if anchor_coef and not critic_only:
+                    with torch.no_grad():
+                        anchor_logp = torch.log_softmax(self.anchor.forward_encoded(obs[idx])[0], -1)
+                    anchor_kl = (logp_all.exp() * (logp_all - anchor_logp)).sum(-1).mean()
+                    loss = loss + anchor_coef * anchor_kl
+                    totals["anchor_kl"] = totals.get("anchor_kl", 0.0) + anchor_kl.item()
+                if llm_probs is not None and not critic_only:
                     distill = -(llm_probs[idx] * logp_all).sum(-1).mean()
                     loss = loss + distill_coef * distill
                     totals["distill_loss"] += distill.item()
@@ -214,6 +228,34 @@ class PPO:
                 n_updates += 1
         return {k: v / max(n_updates, 1) for k, v in totals.items()}
 
+    # --- IHAC's hand-over (opt-in remedies, beyond the paper) ------------------------
+    def freeze_anchor(self) -> None:
+        """Keep a frozen copy of the network as π_phase-I for the anchor KL term."""
+        self.anchor = copy.deepcopy(self.net).requires_grad_(False)
+
+    def refit_critic(self, last_obs: np.ndarray, epochs: int) -> dict[str, float]:
+        """Regress the critic's V(s) on the last rollout's discounted returns (λ = 1: Monte
+        Carlo, bootstrapped only where the rollout was cut), with no value clipping. Run at
+        the end of phase I, it refits the eq.-1 critic to phase-I returns without the KL
+        penalty its targets carry."""
+        cfg, buf = self.cfg, self.buffer
+        with torch.no_grad():
+            last_values = self.net.value(torch.from_numpy(last_obs))
+        buf.compute_returns_and_advantages(last_values, cfg.gamma, 1.0)
+        obs, returns = buf.flat("obs"), buf.flat("returns")
+        total, n = 0.0, 0
+        for _ in range(epochs):
+            for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
+                idx = torch.from_numpy(idx)
+                _, values = self.net.forward_encoded(obs[idx])
+                loss = 0.5 * ((values - returns[idx]) ** 2).mean()
+                self.optimizer.zero_grad(set_to_none=True)
+                (cfg.value_coef * loss).backward()
+                nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm, foreach=True)
+                self.optimizer.step()
+                total, n = total + loss.item(), n + 1
+        return {"refit_value_loss": total / max(n, 1)}
+
     # --- checkpoints ----------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
@@ -221,6 +263,7 @@ class PPO:
             "optimizer": self.optimizer.state_dict(),
             "sampler": self.sampler.get_state(),
             "shuffler": self.shuffler.bit_generator.state,
+            **({"anchor": self.anchor.state_dict()} if self.anchor is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -228,3 +271,6 @@ class PPO:
         self.optimizer.load_state_dict(state["optimizer"])
         self.sampler.set_state(state["sampler"])
         self.shuffler.bit_generator.state = state["shuffler"]
+        if "anchor" in state:
+            self.freeze_anchor()
+            self.anchor.load_state_dict(state["anchor"])
