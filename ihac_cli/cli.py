@@ -232,6 +232,23 @@ def expert(
 
 @app.command()
 @user_errors
+def archive(
+    runs: Annotated[Path, typer.Argument(help="A directory of runs (or sweeps) made by 'ihac train'.")],
+    out_dir: Annotated[Path, typer.Option("--out", help="Where the records go, e.g. results/table1-oracle.")],
+) -> None:
+    """Copy the small records of finished runs (config.json, eval.csv, result.json, sweep.json) for committing."""
+    from .archive import archive as copy_records
+
+    copied, in_progress = copy_records(runs, out_dir)
+    for path in in_progress:
+        err.print(f"in progress, not archived: {path}", markup=False, soft_wrap=True)
+    if not copied:
+        raise UserError(f"no finished runs under {runs}; nothing archived")
+    out.print(f"archived {len(copied)} finished runs into {out_dir}; 'ihac report --runs {out_dir}' reads them")
+
+
+@app.command()
+@user_errors
 def report(
     runs: Annotated[Path, typer.Option("--runs", envvar="IHAC_RUNS_DIR", help="Where the run directories are.")] = Path("runs"),
     out_dir: Annotated[Path, typer.Option("--out", help="Where tables and figures go.")] = Path("reports"),

@@ -193,3 +193,24 @@ def test_smoothed_curves_are_written(runs, tmp_path):
     result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--smooth", "3"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "curves-SimpleDoorKey.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_archived_records_regenerate_the_same_tables(runs, tmp_path):
+    from ihac_cli.cli import app as cli
+
+    archive = tmp_path / "results" / "study"
+    done = runner.invoke(cli, ["archive", str(runs), "--out", str(archive)])
+    assert done.exit_code == 0, done.output
+    assert "in progress, not archived" in done.output
+    assert not list(archive.rglob("*.pt")) and not list(archive.rglob("metrics.csv"))
+    assert (archive / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").exists()
+    for src, name in ((runs, "a"), (archive, "b")):
+        assert runner.invoke(cli, ["report", "--runs", str(src), "--out", str(tmp_path / name)]).exit_code == 0
+    for table in ("table1", "ablation", "sensitivity-p", "tokens"):
+        assert (tmp_path / "a" / f"{table}.csv").read_text() == (tmp_path / "b" / f"{table}.csv").read_text()
+    again = runner.invoke(cli, ["archive", str(runs), "--out", str(archive)])
+    assert again.exit_code == 0  # identical records: a study can be archived again as it grows
+    victim = next(archive.rglob("result.json"))
+    victim.write_text("{}")
+    clash = runner.invoke(cli, ["archive", str(runs), "--out", str(archive)])
+    assert clash.exit_code == 2 and "never overwritten" in clash.output and victim.read_text() == "{}"
