@@ -252,19 +252,35 @@ def final_tests(cfg: TrainConfig, task: Task, net: ActorCritic, obs_shape: tuple
     return final, best
 
 
+#: Windows of iterations around IHAC's switch summarised in result.json: (name, first, last)
+#: relative to the first phase-II iteration (0).
+SWITCH_WINDOWS = (("il_last50", -50, 0), ("rl_first50", 0, 50), ("rl_51_500", 50, 500))
+
+
 def _switch_summary(metrics: list[dict[str, Any]], n_il: int) -> dict[str, Any] | None:
     """IHAC's hand-over from phase I to phase II: the last phase-I and first phase-II rows'
-    policy entropy, training success and (phase II) value loss."""
+    policy entropy, training success and (phase II) value loss, and means over windows around
+    the switch of training success, value loss, clip fraction and entropy."""
     if not n_il or len(metrics) <= n_il:
         return None
+
     def num(row: dict[str, Any], key: str) -> float | None:
         value = row.get(key)  # rows read back on resume are strings
         return None if value in (None, "") else float(value)
 
     last_il, first_rl = metrics[n_il - 1], metrics[n_il]
-    return {"iteration": n_il, "entropy_end_il": num(last_il, "entropy"), "entropy_start_rl": num(first_rl, "entropy"),
-            "train_success_end_il": num(last_il, "success_rate"), "train_success_start_rl": num(first_rl, "success_rate"),
-            "value_loss_start_rl": num(first_rl, "value_loss")}
+    summary: dict[str, Any] = {
+        "iteration": n_il, "entropy_end_il": num(last_il, "entropy"), "entropy_start_rl": num(first_rl, "entropy"),
+        "train_success_end_il": num(last_il, "success_rate"), "train_success_start_rl": num(first_rl, "success_rate"),
+        "value_loss_start_rl": num(first_rl, "value_loss")}
+    for name, lo, hi in SWITCH_WINDOWS:
+        rows = metrics[max(0, n_il + lo): n_il + hi]
+        window = {}
+        for key in ("success_rate", "value_loss", "clip_fraction", "entropy"):
+            values = [v for v in (num(r, key) for r in rows) if v is not None and v == v]
+            window[key] = float(np.mean(values)) if values else None
+        summary[name] = window
+    return summary
 
 
 def _progress_bar(enabled: bool) -> Progress:
