@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from minigrid.core.constants import OBJECT_TO_IDX
 
@@ -23,7 +25,17 @@ def _cells(view: View, obj_id: int, obs: np.ndarray) -> list[tuple[int, int]]:
 
 
 def _known(obs: np.ndarray) -> tuple[View, dict[int, list[tuple[int, int]]]]:
+    """The agent's view and the known keys, boxes and doors of a memory map. Trans, options,
+    the expert and the ActionNet all read the same state within a step, so the last few
+    answers are kept (keyed by the map's bytes; the arrays they hold are read-only)."""
+    return _known_bytes(obs.tobytes(), obs.shape)
+
+
+@functools.lru_cache(maxsize=32)
+def _known_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[View, dict[int, list[tuple[int, int]]]]:
+    obs = np.frombuffer(data, dtype=np.uint8).reshape(shape)
     view = read_view(obs)
+    view.passable.setflags(write=False)
     return view, {k: _cells(view, k, obs) for k in (KEY, BOX, DOOR)}
 
 
@@ -95,7 +107,7 @@ def action_net(option: Option, obs: np.ndarray) -> np.ndarray:
     """Option + state -> distribution over the primitive actions. Go-to skills take the
     first step of an A* plan over (x, y, direction); interact skills fire when facing the
     target; an unreachable target falls back to exploring."""
-    view = read_view(obs)
+    view = _known(obs)[0]
     if option.kind == "explore":
         return _explore(view)
     if option.kind == "drop":
