@@ -2,17 +2,26 @@
 
 1. raw env steps/s of the same vector env with random actions (the ceiling),
 2. ihac PPO training steps/s (the real trainer: rollouts + updates, env steps / time),
-3. Stable-Baselines3 PPO training steps/s with the same hyperparameters and network.
+3. IHAC's phase I (the teacher asked about every step, eq. 1 updates),
+4. LLM4Teach (the teacher asked about every step, PPO + distillation),
+5. Stable-Baselines3 PPO training steps/s with the same hyperparameters and network.
+
+The guided rows use the embedded model's answers from a prompt cache warmed by a probe run
+(the model is loaded and asked once per distinct prompt before timing starts), so they time
+what a step costs on the teacher's side: Trans, options, ActionNet plans and the cache
+lookup. ``--teacher oracle`` times the expert instead (no cache at all).
 
     pip install -e '.[bench]'
     python benchmarks/throughput.py --steps 100000
 
-Goals (issue 2): ihac >= 1.0x SB3 and >= 50% of the raw env ceiling.
+Goals (issue 11): PPO >= 0.5x the raw env ceiling and >= 1.3x SB3; the teacher's per-step
+overhead (1/guided - 1/PPO, per env step) at most half of ihac 0.1's.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import tempfile
 import time
@@ -23,7 +32,7 @@ import torch
 
 from ihac_cli import rundir
 from ihac_cli.algos.networks import ActorCritic
-from ihac_cli.config import resolve_config
+from ihac_cli.config import TrainConfig, resolve_config
 from ihac_cli.envs import get_task
 from ihac_cli.trainer import make_vector_env, train
 
@@ -41,7 +50,8 @@ def raw_env(task, num_envs: int, steps: int) -> float:
 
 
 def ihac_ppo(cfg, steps: int) -> float:
-    # Iterations collect a variable number of steps; estimate how many reach `steps`.
+    # Iterations collect a variable number of steps; estimate how many reach `steps`. The
+    # probe also loads the teacher's model and warms the prompt cache for the guided methods.
     probe = resolve_config(**{**cfg.to_dict(), "iterations": 3})
     with tempfile.TemporaryDirectory() as tmp:
         first = train(probe, rundir.create_run_dir(Path(tmp), "probe", probe), progress=False)
@@ -120,29 +130,53 @@ def main() -> None:
     parser.add_argument("--encoder", default=None, help="network input encoder (default: the config's)")
     parser.add_argument("--sb3-n-steps", type=int, default=256, help="SB3 rollout length per env")
     parser.add_argument("--skip-sb3", action="store_true")
+    parser.add_argument("--teacher", default="local", choices=("local", "oracle"),
+                        help="the guided rows' teacher: the embedded model (warm cache) or the expert")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
 
     torch.set_num_threads(1)
     task = get_task(args.env)
     overrides = {"encoder": args.encoder} if args.encoder else {}
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    if "final_eval_episodes" in fields:  # absent in ihac 0.1, which the benchmark also times
+        overrides["final_eval_episodes"] = 1
     cfg = resolve_config(env=task.name, num_envs=args.num_envs, eval_every=10**9, eval_episodes=1,
                          checkpoint_every=10**9, **overrides)
     figures = {"env": task.name, "num_envs": args.num_envs, "encoder": cfg.encoder, "steps": args.steps}
     figures["raw_env_steps_per_s"] = raw_env(task, args.num_envs, args.steps)
     figures["ihac_ppo_steps_per_s"] = ihac_ppo(cfg, args.steps)
+    with tempfile.TemporaryDirectory() as cache:
+        teacher = {"llm_backend": args.teacher, "llm_cache": cache}
+        # Phase I for the whole run: every step asks the teacher and trains with eq. 1.
+        phase1 = resolve_config(**{**cfg.to_dict(), "method": "ihac", "pretrain_fraction": 0.999, **teacher})
+        figures["ihac_phase1_steps_per_s"] = ihac_ppo(phase1, args.steps)
+        l4t = resolve_config(**{**cfg.to_dict(), "method": "llm4teach", **teacher})
+        figures["llm4teach_steps_per_s"] = ihac_ppo(l4t, args.steps)
+    for name in ("ihac_phase1", "llm4teach"):
+        figures[f"{name}_teacher_us_per_step"] = 1e6 * (1 / figures[f"{name}_steps_per_s"]
+                                                         - 1 / figures["ihac_ppo_steps_per_s"])
     if not args.skip_sb3:
         figures["sb3_ppo_steps_per_s"] = sb3_ppo(task, cfg, args.steps, args.sb3_n_steps)
         figures["ihac_over_sb3"] = figures["ihac_ppo_steps_per_s"] / figures["sb3_ppo_steps_per_s"]
     figures["ihac_over_raw_env"] = figures["ihac_ppo_steps_per_s"] / figures["raw_env_steps_per_s"]
 
     print(f"{task.name}, {args.num_envs} envs, encoder {cfg.encoder}, {args.steps:,} steps each")
-    print(f"  raw env (random actions)  {figures['raw_env_steps_per_s']:>10,.0f} steps/s")
-    print(f"  ihac PPO training         {figures['ihac_ppo_steps_per_s']:>10,.0f} steps/s")
-    if "sb3_ppo_steps_per_s" in figures:
-        print(f"  SB3 PPO training          {figures['sb3_ppo_steps_per_s']:>10,.0f} steps/s")
-        print(f"  ihac / SB3                {figures['ihac_over_sb3']:>10.2f}x   (goal >= 1.0)")
-    print(f"  ihac / raw env            {figures['ihac_over_raw_env']:>10.2f}x   (goal >= 0.5)")
+    raw = figures["raw_env_steps_per_s"]
+    sb3 = figures.get("sb3_ppo_steps_per_s")
+
+    def row(label: str, value: float, extra: str = "") -> None:
+        ratios = f"{value / raw:5.2f}x raw env" + (f", {value / sb3:5.2f}x SB3" if sb3 else "")
+        print(f"  {label:<34} {value:>9,.0f} steps/s   {ratios}{extra}")
+
+    print(f"  {'raw env (random actions)':<34} {raw:>9,.0f} steps/s")
+    row("ihac PPO training", figures["ihac_ppo_steps_per_s"], "   (goals: >= 0.5x raw env, >= 1.3x SB3)")
+    for name, label in (("ihac_phase1", f"IHAC phase I ({args.teacher} teacher)"),
+                        ("llm4teach", f"LLM4Teach ({args.teacher} teacher)")):
+        row(label, figures[f"{name}_steps_per_s"],
+            f"   teacher overhead {figures[f'{name}_teacher_us_per_step']:,.0f} us/step")
+    if sb3:
+        row("SB3 PPO training", sb3)
     if args.json:
         args.json.write_text(json.dumps(figures, indent=2))
 
