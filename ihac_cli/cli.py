@@ -90,6 +90,9 @@ def train(
     llm_temperature: Annotated[float | None, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature [default: 1.0].")] = None,
     llm_cache: LLMCache = None,
     no_llm_cache: NoLLMCache = False,
+    llm_on_miss: Annotated[str | None, typer.Option("--llm-on-miss", envvar="IHAC_LLM_ON_MISS",
+                                                    help="--llm answers:FILE, a prompt the set lacks: error, uniform, "
+                                                         "ask:local or ask:openai [default: error].")] = None,
 ) -> None:
     """Train an agent; writes config.json, metrics.csv, eval.csv, checkpoints and result.json."""
     from .trainer import train as run_training
@@ -98,7 +101,8 @@ def train(
         named = {"env": env, "method": method, "seed": seed, "iterations": iterations, "num_envs": num_envs,
                  "run_name": run_name, "set": set_, "variant": variant, "llm": llm, "llm_mode": llm_mode,
                  "llm_model": llm_model, "llm_base_url": llm_base_url, "llm_samples": llm_samples,
-                 "llm_temperature": llm_temperature, "llm_cache": llm_cache, "no_llm_cache": no_llm_cache or None}
+                 "llm_temperature": llm_temperature, "llm_cache": llm_cache, "no_llm_cache": no_llm_cache or None,
+                 "llm_on_miss": llm_on_miss}
         given = [k for k, v in named.items() if v not in (None, [])]
         if given:
             raise UserError(f"--resume continues a run with its stored config; drop {', '.join('--' + g.replace('_', '-') for g in given)}")
@@ -113,9 +117,14 @@ def train(
             method = "ihac"
         llm_fields = {"variant": variant, "llm_backend": llm, "llm_mode": llm_mode, "llm_model": llm_model,
                       "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
+                      "llm_on_miss": llm_on_miss,
                       "llm_cache": "" if no_llm_cache else (str(llm_cache) if llm_cache else None)}
         cfg = resolve_config(env=env, method=method, seed=seed, iterations=iterations, num_envs=num_envs,
                              **{k: v for k, v in llm_fields.items() if v is not None}, **overrides)
+        if cfg.llm_backend.startswith("answers:"):  # a missing or damaged set fails before the run exists
+            from .llm.answers import read_answers, resolve_set
+
+            read_answers(resolve_set(cfg.llm_backend[len("answers:"):]))
         run_dir = rundir.create_run_dir(runs_dir, run_name or rundir.default_run_name(cfg), cfg)
     err.print(f"run directory: {run_dir}")
     result = run_training(cfg, run_dir, resume=resume is not None, progress=not quiet)
@@ -462,6 +471,48 @@ def llm_ask(
     out.print(table)
     out.print(f"requests {totals['requests']}, cache hits {totals['cache_hits']}, tokens billed "
               f"{totals['billed_tokens']}, requested {totals['requested_tokens']}, parse failures {totals['parse_failures']}")
+
+
+@llm_app.command("export")
+@user_errors
+def llm_export(
+    out_file: Annotated[Path, typer.Option("--out", help="The answer set to write (.jsonl, or .jsonl.gz).")],
+    env: Annotated[str | None, typer.Option("--env", "-e", help="Only this task's answers.")] = None,
+    model: Annotated[str | None, typer.Option("--model", help="Only this model's answers: BACKEND:MODEL, e.g. "
+                                                              "local:SmolLM2-135M-Instruct.Q4_1.")] = None,
+    llm_cache: LLMCache = None,
+) -> None:
+    """Write the prompt cache's answers as a teacher answer set (JSON lines, sorted, with a content hash)."""
+    from .llm.answers import export_answers
+    from .llm.cache import PromptCache, default_cache_dir
+
+    task = get_task(env).name if env else None
+    cache = PromptCache(llm_cache or default_cache_dir(), required=True)
+    try:
+        header = export_answers(cache, out_file, task, model)
+    finally:
+        cache.close()
+    out.print(f"wrote {header['entries']} answers of {header['backend']}:{header['model']} "
+              f"({', '.join(header['tasks'])}) to {out_file}, sha256 {header['sha256'][:12]}")
+
+
+@llm_app.command("import")
+@user_errors
+def llm_import(
+    answers: Annotated[Path, typer.Argument(help="An answer set made by 'ihac llm export'.")],
+    as_model: Annotated[str | None, typer.Option("--as-model", help="Load the answers as this model's: BACKEND:MODEL.")] = None,
+    llm_cache: LLMCache = None,
+) -> None:
+    """Load a teacher answer set into the prompt cache (checked against its content hash)."""
+    from .llm.answers import import_answers
+    from .llm.cache import PromptCache, default_cache_dir
+
+    cache = PromptCache(llm_cache or default_cache_dir(), required=True)
+    try:
+        header = import_answers(answers, cache, as_model)
+    finally:
+        cache.close()
+    out.print(f"imported {header['entries']} answers into {cache.directory} as {header['imported_as']}")
 
 
 @llm_app.command("stats")

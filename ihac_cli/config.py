@@ -104,7 +104,8 @@ class TrainConfig:
     ks_min: float = 0.1  # ... down to this
     teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
     teacher_noise: float = 0.0  # uniform noise mixed into the option distribution (sensitivity)
-    llm_backend: str = "local"  # teacher: local | openai | oracle
+    llm_backend: str = "local"  # teacher: local | openai | oracle | answers:FILE (a teacher answer set)
+    llm_on_miss: str = "error"  # answers:FILE, a prompt the set lacks: error | uniform | ask:local | ask:openai
     llm_mode: str = ""  # score | sample | choice; "" = the method's default (llm4teach: sample)
     llm_model: str = ""  # local: HF dir or .gguf ("" = embedded SmolLM2-135M); openai: model name
     llm_base_url: str = ""
@@ -162,8 +163,10 @@ class TrainConfig:
                             f"--method {self.method} has no phase I")
         if self.lambda_interval <= 0 or self.llm_samples <= 0 or self.llm_max_tokens <= 0:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
-        if self.llm_backend not in ("local", "openai", "oracle"):
-            raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle")
+        if self.llm_backend not in ("local", "openai", "oracle") and not self.llm_backend.startswith("answers:"):
+            raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle, answers:FILE")
+        if self.llm_on_miss not in ("error", "uniform", "ask:local", "ask:openai"):
+            raise UserError(f"llm_on_miss must be error, uniform, ask:local or ask:openai; got {self.llm_on_miss!r}")
         if self.llm_mode not in ("", "score", "sample", "choice"):
             raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
         if self.encoder not in ENCODERS:

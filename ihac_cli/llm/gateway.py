@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +26,7 @@ from .ledger import Ledger
 from .parse import parse_answer
 from .prompts import load_template
 
-BACKENDS = ("local", "openai", "oracle")
+BACKENDS = ("local", "openai", "oracle")  # and answers:FILE (a teacher answer set, llm/answers.py)
 MODES = ("score", "sample", "choice")
 
 
@@ -46,10 +46,14 @@ class LLMSettings:
     cache_dir: str | None = field(default_factory=lambda: str(default_cache_dir()))  # None: no disk cache
     timeout: float = 30.0
     max_retries: int = 4
+    on_miss: str = "error"  # answers:FILE only: error | uniform | ask:<backend>
 
     def validate(self) -> LLMSettings:
-        if self.backend not in BACKENDS:
-            raise UserError(f"unknown LLM backend {self.backend!r}; valid: {', '.join(BACKENDS)}")
+        if self.backend not in BACKENDS and not self.backend.startswith("answers:"):
+            raise UserError(f"unknown LLM backend {self.backend!r}; valid: {', '.join(BACKENDS)}, answers:FILE")
+        if self.on_miss not in ("error", "uniform") and not (
+                self.on_miss.startswith("ask:") and self.on_miss[4:] in ("local", "openai")):
+            raise UserError(f"--llm-on-miss must be error, uniform, ask:local or ask:openai; got {self.on_miss!r}")
         if self.mode not in MODES:
             raise UserError(f"unknown LLM mode {self.mode!r}; valid: {', '.join(MODES)}")
         if self.samples < 1 or self.max_tokens < 1:
@@ -63,6 +67,13 @@ class LLMSettings:
 
 
 def make_backend(settings: LLMSettings, api_key: str | None = None) -> Any:
+    if settings.backend.startswith("answers:"):
+        from .answers import AnswersBackend
+
+        fallback = None
+        if settings.on_miss.startswith("ask:"):
+            fallback = make_backend(replace(settings, backend=settings.on_miss[4:]), api_key)
+        return AnswersBackend(settings.backend[len("answers:"):], settings.on_miss, fallback)
     if settings.backend == "local":
         from .local import LocalBackend
 
@@ -84,13 +95,17 @@ class Gateway:
         self.cache = cache if cache is not None else PromptCache(
             Path(settings.cache_dir) if settings.cache_dir else None, required=cache_required)
         self.ledger = ledger or Ledger()
+        if hasattr(self.backend, "preload"):  # an answer set: its answers are cache hits
+            self.backend.preload(self.cache)
         # First-level memo: (task, state text, options) -> (distribution, usages, failures), so
         # a state seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
         self._memo: dict[tuple, tuple[np.ndarray, list[Usage]]] = {}
 
     @property
     def name(self) -> str:
-        return "oracle" if self.backend is None else f"{self.backend.kind}:{self.backend.model}"
+        if self.backend is None:
+            return "oracle"
+        return getattr(self.backend, "label", None) or f"{self.backend.kind}:{self.backend.model}"
 
     def option_distribution(self, task: Task, state_text: str, options: list[str],
                             obs: np.ndarray | None = None, template: str | None = None) -> np.ndarray:
@@ -112,7 +127,7 @@ class Gateway:
         s = self.settings
         usages: list[Usage] = []
         if s.mode == "score":
-            scores, usage, _ = self._ask("score", prefix, suffix, options, {}, 0)
+            scores, usage, _ = self._ask("score", prefix, suffix, options, {}, 0, (task.name, style))
             usages.append(usage)
             values = [(sum(x) / len(x) if s.length_normalise else sum(x)) if x else -math.inf for x in scores]
             dist = _softmax(np.array(values, dtype=np.float64))
@@ -122,7 +137,7 @@ class Gateway:
             counts = np.zeros(len(options))
             for i in range(k):
                 params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
-                text, usage, sent = self._ask("generate", prefix, suffix, options, params, i)
+                text, usage, sent = self._ask("generate", prefix, suffix, options, params, i, (task.name, style))
                 usages.append(usage)
                 choice = parse_answer(text, options)
                 if choice is None:
@@ -135,11 +150,13 @@ class Gateway:
         return dist.copy()
 
     def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
-             index: int) -> tuple[Any, Usage, bool]:
-        """(answer, usage, whether it was sent to the backend rather than read from the cache)."""
+             index: int, about: tuple[str, str] = ("", "")) -> tuple[Any, Usage, bool]:
+        """(answer, usage, whether it was sent to the backend rather than read from the cache).
+        ``about`` (task, prompt style) is stored beside the answer for ``ihac llm export``."""
         s = self.settings
-        key = cache_key(backend=self.backend.kind, model=self.backend.model, prompt=prefix + suffix, options=options,
-                        mode=kind, params=params, sample=index)
+        request = {"backend": self.backend.kind, "model": self.backend.model, "prompt": prefix + suffix,
+                   "options": options, "mode": kind, "params": params, "sample": index}
+        key = cache_key(**request)
         cached = self.cache.get(key)
         if cached is not None:
             usage = Usage(**cached["usage"])
@@ -154,7 +171,8 @@ class Gateway:
         seconds = time.perf_counter() - start
         self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
                            seconds=seconds)
-        self.cache.set(key, {"value": value, "usage": asdict(usage)})
+        self.cache.set(key, {"value": value, "usage": asdict(usage), "request": request, "task": about[0],
+                             "template": about[1]})
         return value, usage, True
 
     def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
