@@ -117,3 +117,37 @@ def test_a_prompt_missing_from_the_set_is_an_error_or_uniform(made, tmp_path):
     uniform = runner.invoke(app, ["train", *kib, "--runs-dir", str(tmp_path), "--run-name", "u", "--no-llm-cache",
                                   "--llm", f"answers:{answers}", "--llm-on-miss", "uniform"])
     assert uniform.exit_code == 0, uniform.output
+
+
+@pytest.mark.parametrize("name", ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"])
+def test_the_shipped_set_answers_every_state_of_the_task(name):
+    """Every state text met by random and expert-driven episodes is in the shipped set, for
+    every prompt and mode the methods use: runs with it never load the model."""
+    import numpy as np
+
+    from ihac_cli.envs import get_task
+    from ihac_cli.evaluate import expert_chooser
+    from ihac_cli.llm.gateway import Gateway, LLMSettings
+
+    task = get_task(name)
+    asks = [("score", "ihac", 0), ("score", "baseline", 0)] + [("sample", "baseline", s) for s in range(5)]
+    gateways = [(Gateway(LLMSettings(backend="answers:smollm2-135m", mode=m, seed=s, cache_dir=None)), style)
+                for m, style, s in asks]
+    env, rng, expert = task.make_env(), np.random.default_rng(0), expert_chooser(task)
+    seen = set()
+    for episode in range(30):
+        obs, _ = env.reset(seed=episode)
+        done = False
+        while not done:
+            text = task.trans(obs)
+            if text not in seen:
+                seen.add(text)
+                labels = [o.label for o in task.options(obs)]
+                for gw, style in gateways:
+                    dist = gw.option_distribution(task, text, labels, template=style)
+                    assert abs(dist.sum() - 1) < 1e-9
+            action = expert(obs) if episode % 2 else int(rng.integers(task.n_actions))
+            obs, _, terminated, truncated, _ = env.step(action)
+            done = terminated or truncated
+    assert len(seen) >= 4
+    assert all(gw.ledger.totals()["requests"] == 0 for gw, _ in gateways)
