@@ -203,6 +203,19 @@ class TrainConfig:
         return cls(**data)
 
 
+#: Fields added since ihac 0.1 whose defaults are what earlier versions did: a run recorded
+#: without them is read as having them at their defaults (``ihac report``, ``--resume``).
+#: A new field belongs here only if its default reproduces the old behaviour exactly.
+ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
+                "anchor_kl_iterations", "llm_on_miss")
+
+
+def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:
+    """A recorded config with the fields added since it was written set to their defaults."""
+    defaults = TrainConfig()
+    return {**{name: getattr(defaults, name) for name in ADDED_FIELDS if name not in config}, **config}
+
+
 # Columns of paper-hparams.csv (family, phase, name) -> TrainConfig field.
 _PAPER_FIELDS = {
     ("rl", "trajectories_per_iteration"): "trajectories_per_iteration",

@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import rundir
+from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
 
@@ -70,6 +71,7 @@ def _schema_mismatch(config: dict[str, Any]) -> str:
     from .config import TrainConfig
 
     known = {f.name for f in fields(TrainConfig)}
+    config = with_added_fields(config)
     missing, unknown = sorted(known - set(config)), sorted(set(config) - known)
     if not (missing or unknown):
         return ""
@@ -97,7 +99,7 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
             continue
         try:
             meta = json.loads(config_path.read_text())
-            config = meta["config"]
+            config = with_added_fields(meta["config"])
         except (json.JSONDecodeError, KeyError, TypeError):
             out.skipped.append((path, "config.json is corrupt"))
             continue

@@ -214,3 +214,21 @@ def test_archived_records_regenerate_the_same_tables(runs, tmp_path):
     victim.write_text("{}")
     clash = runner.invoke(cli, ["archive", str(runs), "--out", str(archive)])
     assert clash.exit_code == 2 and "never overwritten" in clash.output and victim.read_text() == "{}"
+
+
+def test_runs_recorded_before_a_field_was_added_are_read_at_its_default(runs, tmp_path):
+    import shutil
+
+    from ihac_cli.config import ADDED_FIELDS
+
+    root = tmp_path / "runs"
+    for seed in (0, 1):
+        shutil.copytree(runs / f"SimpleDoorKey-ppo-seed{seed}", root / f"SimpleDoorKey-ppo-seed{seed}")
+    path = root / "SimpleDoorKey-ppo-seed0" / "config.json"
+    meta = json.loads(path.read_text())
+    for name in ADDED_FIELDS:
+        meta["config"].pop(name)
+    path.write_text(json.dumps(meta))
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0 and "skipped" not in result.output, result.output
+    assert [r["seeds"] for r in _csv(tmp_path / "out" / "table1.csv")] == ["2"]
