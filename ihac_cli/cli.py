@@ -81,6 +81,8 @@ def train(
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override any config field: --set learning_rate=3e-4 (repeatable).")] = None,
     resume: Annotated[Path | None, typer.Option(help="Continue the interrupted run in this directory.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    tensorboard: Annotated[bool, typer.Option("--tensorboard", help="Also write TensorBoard scalars under RUN_DIR/tensorboard "
+                                                                    "(pip install 'ihac-cli[tensorboard]').")] = False,
     variant: Annotated[str | None, typer.Option(help="Ablation variant of ihac: Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV.")] = None,
     llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle [default: local].")] = None,
     llm_mode: Annotated[str | None, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice [default: the method's].")] = None,
@@ -102,7 +104,7 @@ def train(
                  "run_name": run_name, "set": set_, "variant": variant, "llm": llm, "llm_mode": llm_mode,
                  "llm_model": llm_model, "llm_base_url": llm_base_url, "llm_samples": llm_samples,
                  "llm_temperature": llm_temperature, "llm_cache": llm_cache, "no_llm_cache": no_llm_cache or None,
-                 "llm_on_miss": llm_on_miss}
+                 "llm_on_miss": llm_on_miss, "tensorboard": tensorboard or None}
         given = [k for k, v in named.items() if v not in (None, [])]
         if given:
             raise UserError(f"--resume continues a run with its stored config; drop {', '.join('--' + g.replace('_', '-') for g in given)}")
@@ -119,8 +121,14 @@ def train(
                       "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
                       "llm_on_miss": llm_on_miss,
                       "llm_cache": "" if no_llm_cache else (str(llm_cache) if llm_cache else None)}
+        if tensorboard:
+            overrides["tensorboard"] = True
         cfg = resolve_config(env=env, method=method, seed=seed, iterations=iterations, num_envs=num_envs,
                              **{k: v for k, v in llm_fields.items() if v is not None}, **overrides)
+        if cfg.tensorboard:
+            from .tensorboard import require_tensorboard
+
+            require_tensorboard()
         if cfg.llm_backend.startswith("answers:"):  # a missing or damaged set fails before the run exists
             from .llm.answers import read_answers, resolve_set
 
@@ -266,6 +274,7 @@ def report(
     sweep: Annotated[str | None, typer.Option(help="Only runs of this sweep (its directory name).")] = None,
     smooth: Annotated[int, typer.Option(min=1, envvar="IHAC_REPORT_SMOOTH",
                                         help="Curves: moving average over this many evaluations (1 = raw).")] = 1,
+    formats: Annotated[str, typer.Option("--format", help="Table files to write, comma-separated: csv, md, json.")] = "csv,md",
 ) -> None:
     """The paper's tables (CSV + Markdown) and curves (PNG) from finished runs, beside the paper's figures."""
     from . import report as rep
@@ -276,7 +285,12 @@ def report(
         env = get_task(env).name
     if method and method.lower() not in METHODS:
         raise UserError(f"unknown --method {method!r}; valid: {', '.join(METHODS)}")
-    built = rep.build(runs, out_dir, env, method, sweep, smooth=smooth)
+    chosen = [f.strip().lower() for f in formats.split(",") if f.strip()]
+    bad = sorted(set(chosen) - {"csv", "md", "json"})
+    if bad or not chosen:
+        raise UserError(f"--format takes csv, md and/or json (comma-separated), got {formats!r}")
+    to_stdout = str(out_dir) == "-"
+    built = rep.build(runs, None if to_stdout else out_dir, env, method, sweep, smooth=smooth, formats=chosen)
     found = built["found"]
     for path, why in found.skipped:
         err.print(f"skipped {path}: {why}", markup=False, soft_wrap=True)
@@ -287,6 +301,10 @@ def report(
     if not found.finished:
         raise UserError(f"no finished runs under {runs}" + (" matching the filters" if env or method or sweep else "")
                         + "; train some with 'ihac train'")
+    if to_stdout:  # for scripting: every non-empty table as Markdown, nothing written
+        typer.echo("\n".join(f"## {name}\n\n{rep.to_markdown(rows)}" for name, rows in built["tables"].items() if rows),
+                   nl=False)
+        return
     for name, rows in built["tables"].items():
         if rows:
             table = Table(title=name)
@@ -295,8 +313,8 @@ def report(
             for row in rows:
                 table.add_row(*[str(v) for v in row.values()])
             out.print(table)
-    out.print(f"{len(found.finished)} runs reported; tables and {len(built['figures'])} figures in {out_dir} "
-              "(paper_* columns are the paper's own figures)")
+    out.print(f"{len(found.finished)} runs reported; tables ({', '.join(chosen)}) and {len(built['figures'])} figures "
+              f"in {out_dir} (paper_* columns are the paper's own figures)")
 
 
 # --- sweeps ----------------------------------------------------------------------------

@@ -82,6 +82,7 @@ class TrainConfig:
     eval_seed: int = 1_000_000  # held-out layouts are reset seeds eval_seed + [0, 10^6); training never uses them
     eval_deterministic: bool = False  # argmax actions instead of sampling in evaluation
     checkpoint_every: int = 10  # iterations between checkpoints (resume granularity)
+    tensorboard: bool = False  # also write metrics, evaluations and the ledger as TensorBoard scalars
     torch_threads: int = 1  # small MLPs run fastest single-threaded
     # --- LLM-guided methods (DESIGN §2; paper Table 3 for MiniGrid) ---------------------
     variant: str = ""  # ablation variant of ihac: Base | NP | NP+NS | NP+NS+IL | NP+NS+IL+TV
@@ -207,7 +208,7 @@ class TrainConfig:
 #: without them is read as having them at their defaults (``ihac report``, ``--resume``).
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
-                "anchor_kl_iterations", "llm_on_miss")
+                "anchor_kl_iterations", "llm_on_miss", "tensorboard")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:

@@ -13,18 +13,19 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections import defaultdict
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
 from . import rundir
 from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
+from .results import STEPS_TO, runs_frame
 
 METHOD_LABEL = {"ihac": "IHAC", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
@@ -151,154 +152,149 @@ def paper_table() -> list[dict[str, str]]:
     return list(csv.DictReader(text.splitlines()))
 
 
-def _ms(values: list[float], digits: int = 2) -> str:
-    if not values:
+def _ms(values: Any, digits: int = 2) -> str:
+    """mean ± std (population) of the values, '' where there are none."""
+    values = np.asarray(values, dtype=float)
+    if not len(values):
         return ""
     return f"{np.mean(values):.{digits}f} ± {np.std(values):.{digits}f}"
 
 
-def _final(run: Run, name: str) -> float:
-    """A run's final figure: its last checkpoint on the fixed final test set (result.json's
-    ``final_test``), or its last evaluation where the run has no such test."""
-    test = run.result.get("final_test") or {}
-    value = test.get(name, run.evals[-1].get(name, "nan"))
-    return float("nan") if value in (None, "") else float(value)
-
-
-def _has(run: Run, name: str) -> bool:
-    return name in (run.result.get("final_test") or {}) or name in run.evals[-1]
-
-
 def _group(runs: list[Run], key) -> dict[Any, list[Run]]:
-    groups: dict[Any, list[Run]] = defaultdict(list)
-    for run in runs:
-        groups[key(run)].append(run)
-    return dict(sorted(groups.items(), key=lambda kv: tuple(str(k) for k in (kv[0] if isinstance(kv[0], tuple) else (kv[0],)))))
+    """Runs by ``key`` (the curves' grouping), keys in a stable order."""
+    frame = pd.DataFrame({"run": runs, "key": [key(r) for r in runs]})
+    groups = {k: list(g["run"]) for k, g in frame.groupby("key", sort=False)} if runs else {}
+    return dict(sorted(groups.items(), key=lambda kv: _order(kv[0])))
 
 
-#: Config fields that do not make two runs different experiments; a group spans its seeds.
-NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
-                           "llm_max_retries", "llm_base_url", "final_eval_episodes"})
+def _order(key: Any) -> tuple[str, ...]:
+    return tuple(str(k) for k in (key if isinstance(key, tuple) else (key,)))
 
 
-def _setting(run: Run) -> tuple[tuple[str, str], ...]:
-    return tuple(sorted((k, json.dumps(v)) for k, v in run.config.items() if k not in NOT_A_SETTING))
-
-
-def _experiments(runs: list[Run], key) -> list[tuple[Any, str, list[Run]]]:
-    """Runs grouped by ``key`` and, inside a key, by their setting (every config field but the
+def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, pd.DataFrame]]:
+    """Runs grouped by ``keys`` and, inside a key, by their setting (every config field but the
     seed and bookkeeping), so runs of different lengths or hyperparameters are never averaged
     together. Returns (key, setting label, runs); the label names the fields in which the
     setting differs from the key's other settings, apart from the iterations, which the tables
     show anyway ('' where the key has one setting)."""
+    if frame.empty:
+        return []
     out = []
-    for k, group in _group(runs, key).items():
-        by_setting: dict[tuple, list[Run]] = defaultdict(list)
-        for run in group:
-            by_setting[_setting(run)].append(run)
-        configs = [g[0].config for g in by_setting.values()]
-        varying = sorted(f for f in set().union(*configs) - NOT_A_SETTING - {"iterations"}
-                         if len({json.dumps(c.get(f)) for c in configs}) > 1)
-        labelled = [(", ".join(f"{f}={g[0].config.get(f)}" for f in varying), g) for g in by_setting.values()]
-        for label, g in sorted(labelled, key=lambda lg: (lg[1][0].config["iterations"], lg[0])):
-            out.append((k, label, g))
+    groups = sorted(frame.groupby(keys, sort=False, dropna=False), key=lambda kg: _order(kg[0]))
+    for k, group in groups:
+        settings = {s: g for s, g in group.groupby("setting", sort=False)}
+        configs = {s: json.loads(s) for s in settings}
+        varying = sorted(f for f in set().union(*configs.values()) - {"iterations"}
+                         if len({json.dumps(c.get(f)) for c in configs.values()}) > 1)
+        labelled = [(", ".join(f"{f}={configs[s].get(f)}" for f in varying), g) for s, g in settings.items()]
+        for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0])):
+            out.append((k if isinstance(k, tuple) else (k,), label, g))
     return out
 
 
-def _metric_row(runs: list[Run], columns: tuple[ReportColumn, ...]) -> dict[str, str]:
-    row = {"seeds": str(len(runs))}
+def _metric_row(g: pd.DataFrame, columns: tuple[ReportColumn, ...]) -> dict[str, str]:
+    row = {"seeds": str(len(g))}
     for col in columns:
-        values = [_final(r, col.eval_field) for r in runs if _has(r, col.eval_field)]
-        row[col.name] = _ms(values, col.digits)
-    tests = [r.result.get("final_test") for r in runs]
-    if all(tests):
+        name = f"final_{col.eval_field}"
+        row[col.name] = _ms(g[name].dropna() if name in g else [], col.digits)
+    if g["has_final_test"].all():
         # The final test's size and the mean standard error of the per-run success rates.
-        row["test_episodes"] = str(tests[0]["test_episodes"]) if len({t["test_episodes"] for t in tests}) == 1 else "mixed"
-        row["success_se"] = f"{np.mean([t['success_se'] for t in tests]):.3f}"
-        ok = [t["avg_steps_success"] for t in tests if t.get("avg_steps_success") == t.get("avg_steps_success")]
-        row["avg_steps_success"] = _ms([float(x) for x in ok], 1) if ok else ""
+        sizes = g["final_test_episodes"].unique()
+        row["test_episodes"] = f"{sizes[0]:.0f}" if len(sizes) == 1 else "mixed"
+        row["success_se"] = f"{np.mean(g['final_success_se']):.3f}"
+        ok = g["final_avg_steps_success"].dropna()
+        row["avg_steps_success"] = _ms(ok, 1) if len(ok) else ""
     else:
-        row["test_episodes"] = "last eval" if not any(tests) else "mixed"
-    row["tokens_billed"] = f"{np.mean([r.result.get('llm', {}).get('billed_tokens', 0) for r in runs]):.3g}"
-    row["tokens_requested"] = f"{np.mean([r.result.get('llm', {}).get('requested_tokens', 0) for r in runs]):.3g}"
+        row["test_episodes"] = "last eval" if not g["has_final_test"].any() else "mixed"
+    for kind in ("billed", "requested"):
+        column = f"llm_{kind}_tokens"
+        row[f"tokens_{kind}"] = f"{np.mean(g[column].fillna(0)) if column in g else 0.0:.3g}"
     return row
 
 
-def results_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
+def _columns(g: pd.DataFrame) -> tuple[ReportColumn, ...]:
+    """The results-table columns the runs' family registers."""
+    from .envs import report_table
+
+    return report_table(g["family"].iloc[0]).columns
+
+
+def _paper_frame() -> pd.DataFrame:
+    """The paper's figures, one row per (table, task, method), a column per metric."""
+    paper = pd.DataFrame(paper_table())
+    paper["cell"] = paper["mean"] + paper["std"].map(lambda sd: f" ± {sd}" if sd else "")
+    return paper.pivot_table(index=["table", "task", "method"], columns="metric", values="cell", aggfunc="first")
+
+
+def results_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
     """One table per family (MiniGrid's is the paper's Table 1): per task × method × teacher
     × setting, ours (mean ± std over seeds of the final evaluations) and the paper's figures."""
-    paper: dict[tuple[str, str, str], dict[str, str]] = defaultdict(dict)
-    for row in paper_table():
-        cell = row["mean"] + (f" ± {row['std']}" if row["std"] else "")
-        paper[(row["table"], row["task"], row["method"])][row["metric"]] = cell
     out: dict[str, list[dict[str, str]]] = {}
-    plain = [r for r in runs if not _grid_study(r)]
-    for table, family_runs in _group(plain, lambda r: r.table.name).items():
-        columns = family_runs[0].table.columns
+    if frame.empty:
+        return out
+    paper = _paper_frame()
+    plain = frame[~frame["sweep_kind"].isin(["ablate", "sensitivity"])]
+    for table, family in sorted(plain.groupby("table", sort=False), key=lambda kg: str(kg[0])):
+        columns = _columns(family)
         rows = out.setdefault(table, [])
-        for (task, method, teacher), setting, group in _experiments(family_runs, lambda r: r.key):
+        for (task, method, teacher), setting, g in _experiments(family, ["env", "method", "teacher"]):
             label = METHOD_LABEL.get(method, method)
-            p = paper.get((table, task, label), {})
+            p = paper.loc[(table, task, label)].dropna().to_dict() if (table, task, label) in paper.index else {}
             rows.append({"task": task, "method": label, "teacher": teacher,
-                         "iterations": str(group[0].config["iterations"]), "setting": setting,
-                         **_metric_row(group, columns),
+                         "iterations": str(g["iterations"].iloc[0]), "setting": setting,
+                         **_metric_row(g, columns),
                          **{f"paper_{c.name}": p.get(c.paper_metric, "") for c in columns},
                          "paper_tokens": p.get("consumed_tokens", "")})
     return out
 
 
-def tokens_table(runs: list[Run]) -> list[dict[str, str]]:
+def tokens_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     rows = []
-    for (task, method, teacher), setting, group in _experiments(
-            runs, lambda r: (r.config["env"], r.config.get("variant") or r.config["method"], r.teacher)):
-        led = [r.result.get("llm", {}) for r in group]
-        asked = [x.get("requests", 0) + x.get("cache_hits", 0) for x in led]
+    if frame.empty:
+        return rows
+    frame = frame.assign(who=[v or m for v, m in zip(frame["variant"], frame["method"])])
+    for (task, method, teacher), setting, g in _experiments(frame, ["env", "who", "teacher"]):
+        led = {c: g[f"llm_{c}"].fillna(0) if f"llm_{c}" in g else pd.Series(0.0, index=g.index)
+               for c in ("requests", "cache_hits", "billed_tokens", "requested_tokens")}
+        asked = led["requests"] + led["cache_hits"]
+        hit_rate = (led["cache_hits"] / asked.where(asked > 0)).fillna(0)
         rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "teacher": teacher,
-                     "iterations": str(group[0].config["iterations"]), "setting": setting,
-                     "seeds": str(len(group)),
-                     "requests": f"{np.mean([x.get('requests', 0) for x in led]):.0f}",
-                     "cache_hit_rate": f"{np.mean([x.get('cache_hits', 0) / a if a else 0 for x, a in zip(led, asked)]):.3f}",
-                     "tokens_billed": f"{np.mean([x.get('billed_tokens', 0) for x in led]):.0f}",
-                     "tokens_requested": f"{np.mean([x.get('requested_tokens', 0) for x in led]):.0f}"})
+                     "iterations": str(g["iterations"].iloc[0]), "setting": setting, "seeds": str(len(g)),
+                     "requests": f"{np.mean(led['requests']):.0f}", "cache_hit_rate": f"{np.mean(hit_rate):.3f}",
+                     "tokens_billed": f"{np.mean(led['billed_tokens']):.0f}",
+                     "tokens_requested": f"{np.mean(led['requested_tokens']):.0f}"})
     return rows
 
 
-#: The success rate whose first crossing measures sample efficiency in the grid-study tables.
-SUCCESS_THRESHOLD = 0.9
-
-
-def _steps_to_success(runs: list[Run], threshold: float = SUCCESS_THRESHOLD) -> str:
-    """Mean env steps to the first evaluation at or above ``threshold`` over the seeds that got
+def _steps_to_success(g: pd.DataFrame) -> str:
+    """Mean env steps to the first evaluation at or above the threshold over the seeds that got
     there, and how many did: '239k (2/3)'; '- (0/3)' when none did."""
-    reached = []
-    for run in runs:
-        hits = [float(e["env_steps"]) for e in run.evals if float(e["success_rate"]) >= threshold]
-        if hits:
-            reached.append(hits[0])
-    mean = f"{np.mean(reached) / 1000:.0f}k" if reached else "-"
-    return f"{mean} ({len(reached)}/{len(runs)})"
+    reached = g[STEPS_TO].dropna()
+    mean = f"{np.mean(reached) / 1000:.0f}k" if len(reached) else "-"
+    return f"{mean} ({len(reached)}/{len(g)})"
 
 
-def _study_row(runs: list[Run]) -> dict[str, str]:
-    row = _metric_row(runs, runs[0].table.columns)
+def _study_row(g: pd.DataFrame) -> dict[str, str]:
+    row = _metric_row(g, _columns(g))
     seeds = row.pop("seeds")
-    return {"iterations": str(runs[0].config["iterations"]), "seeds": seeds,
-            f"steps_to_{SUCCESS_THRESHOLD:g}": _steps_to_success(runs), **row}
+    return {"iterations": str(g["iterations"].iloc[0]), "seeds": seeds, STEPS_TO: _steps_to_success(g), **row}
 
 
 def _sweep_runs(runs: list[Run], kind: str) -> list[Run]:
     return [r for r in runs if r.sweep and r.sweep.get("kind") == kind]
 
 
-def ablation_table(runs: list[Run]) -> list[dict[str, str]]:
+def ablation_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     """Per sweep: variants × metrics with the components each enables (the paper's Figures 7
     and 8). Each sweep is its own experiment, so two ablations of one task stay apart."""
     from .config import VARIANT_SWITCHES, VARIANTS
 
     rows = []
-    for (sweep, task, _, variant), setting, g in _experiments(
-            _sweep_runs(runs, "ablate"),
-            lambda r: (r.sweep["dir"], r.config["env"], VARIANTS.index(r.config["variant"]), r.config["variant"])):
+    mine = frame[frame["sweep_kind"] == "ablate"] if not frame.empty else frame
+    if mine.empty:
+        return rows
+    mine = mine.assign(order=[VARIANTS.index(v) for v in mine["variant"]])
+    for (sweep, task, _, variant), setting, g in _experiments(mine, ["sweep_dir", "env", "order", "variant"]):
         sw = VARIANT_SWITCHES[variant]
         rows.append({"sweep": sweep, "task": task, "variant": variant, "prompt": sw.prompt, "sampling": sw.sampling,
                      "il": sw.il, "setting": setting, **_study_row(g)})
@@ -315,15 +311,17 @@ def _swept_label(param: str, value: float) -> str:
     return f"{ratio.numerator}:{ratio.denominator} (alpha={value:g})"
 
 
-def sensitivity_tables(runs: list[Run]) -> dict[str, list[dict[str, str]]]:
+def sensitivity_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
     """One table per swept parameter; a row per sweep × task × value."""
     out: dict[str, list[dict[str, str]]] = {}
-    for param, mine in _group(_sweep_runs(runs, "sensitivity"), lambda r: r.sweep["param"]).items():
+    mine = frame[frame["sweep_kind"] == "sensitivity"] if not frame.empty else frame
+    if mine.empty:
+        return out
+    for param, part in sorted(mine.groupby("sweep_param", sort=False), key=lambda kg: str(kg[0])):
         fld = SWEEP_FIELD[param]
         out[param] = [{"sweep": sweep, "task": task, param: _swept_label(param, value), "setting": setting,
                        **_study_row(g)}
-                      for (sweep, task, value), setting, g in _experiments(
-                          mine, lambda r, f=fld: (r.sweep["dir"], r.config["env"], r.config[f]))]
+                      for (sweep, task, value), setting, g in _experiments(part, ["sweep_dir", "env", fld])]
     return out
 
 
@@ -336,14 +334,15 @@ def to_markdown(rows: list[dict[str, str]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_table(out_dir: Path, name: str, rows: list[dict[str, str]]) -> None:
-    buf = io.StringIO()
-    if rows:
-        writer = csv.DictWriter(buf, fieldnames=list(rows[0]), lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-    rundir.atomic_write_bytes(out_dir / f"{name}.csv", buf.getvalue().encode())
-    rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
+def write_table(out_dir: Path, name: str, rows: list[dict[str, str]], formats: tuple[str, ...] = ("csv", "md")) -> None:
+    """The table as CSV (pandas writes it), Markdown and/or JSON (a list of row objects)."""
+    if "csv" in formats:
+        text = pd.DataFrame(rows).to_csv(index=False, lineterminator="\n") if rows else ""
+        rundir.atomic_write_bytes(out_dir / f"{name}.csv", text.encode())
+    if "md" in formats:
+        rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
+    if "json" in formats:
+        rundir.atomic_write_bytes(out_dir / f"{name}.json", (json.dumps(rows, indent=1) + "\n").encode())
 
 
 def moving_average(y: np.ndarray, window: int) -> np.ndarray:
@@ -400,37 +399,42 @@ def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", 
     return written
 
 
-def _curve_labels(runs: list[Run]) -> dict[int, str]:
-    """One curve per method × teacher × setting, as the results table's rows; the label adds
-    the setting (and the length, where one method ran for several) to the method's name."""
-    experiments = _experiments(runs, lambda r: (r.config["env"], r.label))
-    lengths: dict[tuple, set[int]] = defaultdict(set)
-    for key, _, group in experiments:
-        lengths[key].add(group[0].config["iterations"])
+def _curve_labels(frame: pd.DataFrame) -> dict[str, str]:
+    """One curve per method × teacher × setting, as the results table's rows (run path ->
+    label); the label adds the setting (and the length, where one method ran for several) to
+    the method's name."""
+    experiments = _experiments(frame, ["env", "label"])
+    lengths: dict[tuple, set[int]] = {}
+    for key, _, g in experiments:
+        lengths.setdefault(key, set()).add(int(g["iterations"].iloc[0]))
     labels = {}
-    for key, setting, group in experiments:
-        extra = ([f"{group[0].config['iterations']} it"] if len(lengths[key]) > 1 else []) + ([setting] if setting else [])
-        for run in group:
-            labels[id(run)] = key[1] + (f" [{', '.join(extra)}]" if extra else "")
+    for key, setting, g in experiments:
+        extra = ([f"{g['iterations'].iloc[0]} it"] if len(lengths[key]) > 1 else []) + ([setting] if setting else [])
+        for path in g["path"]:
+            labels[path] = key[1] + (f" [{', '.join(extra)}]" if extra else "")
     return labels
 
 
-def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | None = None,
-          sweep: str | None = None, smooth: int = 1) -> dict[str, Any]:
+def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: str | None = None,
+          sweep: str | None = None, smooth: int = 1, formats: tuple[str, ...] | list[str] = ("csv", "md")) -> dict[str, Any]:
+    """Collect the runs, build every table; write tables and figures into ``out_dir`` (None:
+    build the tables only, for ``--out -``)."""
     found = collect(runs_dir, env, method, sweep)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    sensitivity = {id(r) for r in _sweep_runs(found.finished, "sensitivity")}
-    tables = {**results_tables(found.finished), "tokens": tokens_table([r for r in found.finished if id(r) not in sensitivity]),
-              "ablation": ablation_table(found.finished)}
-    for param, rows in sensitivity_tables(found.finished).items():
+    frame = runs_frame(found.finished)
+    not_sensitivity = frame[frame["sweep_kind"] != "sensitivity"] if not frame.empty else frame
+    tables = {**results_tables(frame), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame)}
+    for param, rows in sensitivity_tables(frame).items():
         tables[f"sensitivity-{param}"] = rows
+    figures: list[Path] = []
+    if out_dir is None:
+        return {"found": found, "tables": tables, "figures": figures, "frame": frame}
+    out_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
-        write_table(out_dir, name, rows)
-    figures = []
+        write_table(out_dir, name, rows, tuple(formats))
     plain = [r for r in found.finished if not _grid_study(r)]
     if plain:
-        labels = _curve_labels(plain)
-        figures += plot_curves(plain, out_dir, lambda r: labels[id(r)], smooth=smooth)
+        labels = _curve_labels(runs_frame(plain))
+        figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], smooth=smooth)
 
     def swept(r: Run) -> str:
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
@@ -438,4 +442,4 @@ def build(runs_dir: Path, out_dir: Path, env: str | None = None, method: str | N
     for kind, label_of in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
             figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir, smooth=smooth)
-    return {"found": found, "tables": tables, "figures": figures}
+    return {"found": found, "tables": tables, "figures": figures, "frame": frame}

@@ -148,6 +148,11 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             "algo": algo.state_dict(), "envs": envs.envs, "rollout": state, "progress": prog.__dict__,
         })
 
+    scalars = None
+    if cfg.tensorboard:
+        from .tensorboard import Scalars
+
+        scalars = Scalars(run_dir, resume_step=prog.env_steps + 1 if resume and prog.env_steps else None)
     bar = _progress_bar(progress)
     task_id = bar.add_task(f"{cfg.env} {cfg.method} seed {cfg.seed}", total=cfg.iterations, completed=prog.iteration,
                            status="")
@@ -189,6 +194,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 "lambda": lam, "distill_coef": ks, **{f"llm_{k}": v for k, v in led.items()},
                 "steps_per_second": stats.steps / dt, "time_s": prog.elapsed,
             })
+            if scalars is not None:
+                scalars.iteration(metrics[-1])
             last = prog.iteration == cfg.iterations
             evaluated = prog.iteration % cfg.eval_every == 0 or last
             if evaluated:
@@ -196,6 +203,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                                      cfg.eval_deterministic, sample_seed=cfg.seed * 100_003 + prog.iteration)
                 prog.last_eval = {"iteration": prog.iteration, "env_steps": prog.env_steps, "episodes": prog.episodes, **ev}
                 evals.append(prog.last_eval)
+                if scalars is not None:
+                    scalars.evaluation(prog.last_eval)
                 if _better(ev, prog.best):
                     prog.best = {"iteration": prog.iteration, "env_steps": prog.env_steps, **ev}
                     rundir.atomic_torch_save(run_dir / rundir.BEST, {"net": algo.net.state_dict(), "iteration": prog.iteration})
@@ -206,6 +215,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 f"{guided}success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "
                 f"{stats.steps / dt:,.0f} steps/s"))
     envs.close()
+    if scalars is not None:
+        scalars.close()
     final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
 
     result = {

@@ -148,13 +148,16 @@ def test_steps_to_success_and_the_ratio_labels():
 
     from ihac_cli.envs.base import STANDARD_COLUMNS, ReportTable
     from ihac_cli.report import Run, _steps_to_success, _swept_label
+    from ihac_cli.results import runs_frame
 
     def run(curve):
         evals = [{"env_steps": str(1000 * (i + 1)), "success_rate": str(v)} for i, v in enumerate(curve)]
-        return Run(Path("x"), {}, {}, evals, [], ReportTable("t", STANDARD_COLUMNS))
+        config = {"env": "SimpleDoorKey", "method": "ppo", "seed": 0, "iterations": 3}
+        return Run(Path("x"), config, {}, evals, [], ReportTable("t", STANDARD_COLUMNS))
 
-    assert _steps_to_success([run([0.1, 0.95, 0.5]), run([0.0, 0.0, 0.9]), run([0.2, 0.3, 0.4])]) == "2k (2/3)"
-    assert _steps_to_success([run([0.0])]) == "- (0/1)"
+    three = runs_frame([run([0.1, 0.95, 0.5]), run([0.0, 0.0, 0.9]), run([0.2, 0.3, 0.4])])
+    assert _steps_to_success(three) == "2k (2/3)"
+    assert _steps_to_success(runs_frame([run([0.0])])) == "- (0/1)"
     assert [_swept_label("r", a) for a in (0.25, 0.5, 0.75)] == ["1:3 (alpha=0.25)", "1:1 (alpha=0.5)",
                                                                  "3:1 (alpha=0.75)"]
     assert _swept_label("lambda", 0.95) == "0.95"
@@ -232,3 +235,30 @@ def test_runs_recorded_before_a_field_was_added_are_read_at_its_default(runs, tm
     result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
     assert result.exit_code == 0 and "skipped" not in result.output, result.output
     assert [r["seeds"] for r in _csv(tmp_path / "out" / "table1.csv")] == ["2"]
+
+
+def test_the_dataframe_api_reads_runs_and_evaluations(runs):
+    from ihac_cli.results import load_evals, load_runs
+
+    frame = load_runs(runs)
+    plain = frame[frame["sweep_kind"].isna()]
+    assert sorted(zip(plain["method"], plain["seed"])) == [("ihac", 0), ("ihac", 1), ("ppo", 0), ("ppo", 1)]
+    assert {"final_success_rate", "final_avg_steps", "best_success_rate", "llm_requests", "steps_to_0.9",
+            "learning_rate", "setting"} <= set(frame.columns)
+    assert (plain["final_test_episodes"] == 4).all() and plain["has_final_test"].all()
+    means = plain.groupby("method")["final_success_rate"].mean()
+    assert set(means.index) == {"ihac", "ppo"}
+    evals = load_evals(runs, method="ppo")
+    assert set(evals["method"]) == {"ppo"} and (evals.groupby("path")["iteration"].max() == 2).all()
+
+
+def test_report_formats_and_markdown_on_stdout(runs, tmp_path):
+    result = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--format", "json"])
+    assert result.exit_code == 0, result.output
+    rows = json.loads((tmp_path / "table1.json").read_text())
+    assert rows[0]["task"] == "SimpleDoorKey" and not (tmp_path / "table1.csv").exists()
+    piped = runner.invoke(app, ["report", "--runs", str(runs), "--out", "-"])
+    assert piped.exit_code == 0 and "## table1\n\n| task | method |" in piped.stdout
+    assert not (tmp_path / "-").exists()
+    bad = runner.invoke(app, ["report", "--runs", str(runs), "--format", "xlsx"])
+    assert bad.exit_code == 2 and "--format takes csv, md and/or json" in bad.output

@@ -1,0 +1,105 @@
+"""Runs as pandas DataFrames, for notebooks and for ``ihac report`` (which uses the same
+functions).
+
+- ``load_runs(path)``: one row per finished run — its config fields (as columns of their own
+  names), where it lives (``path``, ``sweep_dir``, ``sweep_kind``, ``sweep_param``), the
+  teacher, the setting it belongs to (``setting``: every config field but the seed and
+  bookkeeping, as JSON), its final figures (``final_<metric>``: the last checkpoint on the
+  fixed final test set, or the last evaluation for runs without one), the best checkpoint's
+  (``best_<metric>``), the LLM ledger (``llm_<column>``), env steps, training time and env
+  steps to the first evaluation at success ≥ 0.9 (``steps_to_0.9``).
+- ``load_evals(path)``: one row per evaluation (the curves): run identity columns plus
+  every eval.csv column as a number.
+
+    >>> from ihac_cli.results import load_runs, load_evals
+    >>> runs = load_runs("results/table1-oracle")
+    >>> runs.groupby(["env", "method"])["final_success_rate"].agg(["mean", "std", "count"])
+    >>> evals = load_evals("results/table1-oracle")
+    >>> evals[evals.env == "KeyInBox"].pivot_table("success_rate", "iteration", "method")
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+#: Config fields that do not make two runs different experiments; a group spans its seeds.
+NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
+                           "llm_max_retries", "llm_base_url", "final_eval_episodes", "tensorboard"})
+#: The success rate whose first crossing measures sample efficiency in the tables.
+SUCCESS_THRESHOLD = 0.9
+STEPS_TO = f"steps_to_{SUCCESS_THRESHOLD:g}"
+IDENTITY = ("path", "env", "method", "variant", "seed", "teacher", "sweep_dir", "sweep_kind", "sweep_param",
+            "setting")
+
+
+def setting_of(config: dict[str, Any]) -> str:
+    """The experiment a run belongs to: its config without seed and bookkeeping, as JSON."""
+    return json.dumps({k: v for k, v in sorted(config.items()) if k not in NOT_A_SETTING}, sort_keys=True)
+
+
+def _num(value: Any) -> float:
+    if value in (None, ""):
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def _identity(run: Any) -> dict[str, Any]:
+    sweep = run.sweep or {}
+    return {"path": str(run.path), "env": run.config["env"], "method": run.config["method"],
+            "variant": run.config.get("variant") or "", "seed": run.config["seed"], "teacher": run.teacher,
+            "sweep_dir": sweep.get("dir"), "sweep_kind": sweep.get("kind"), "sweep_param": sweep.get("param"),
+            "setting": setting_of(run.config)}
+
+
+def run_row(run: Any) -> dict[str, Any]:
+    """One run as a flat dict (a row of ``load_runs``)."""
+    result = run.result
+    test = {k: v for k, v in (result.get("final_test") or {}).items() if k != "checkpoint"}
+    final = {**{k: _num(v) for k, v in run.evals[-1].items()}, **{k: _num(v) for k, v in test.items()}}
+    best = {k: _num(v) for k, v in (result.get("best_test") or result.get("best_eval") or {}).items()
+            if k != "checkpoint"}
+    reached = [_num(e["env_steps"]) for e in run.evals if _num(e["success_rate"]) >= SUCCESS_THRESHOLD]
+    from .envs import get_task
+
+    return {**run.config, **_identity(run), "family": get_task(run.config["env"]).family, "table": run.table.name,
+            "label": run.label,
+            "has_final_test": bool(test), **{f"final_{k}": v for k, v in final.items()},
+            **{f"best_{k}": v for k, v in best.items()},
+            **{f"llm_{k}": _num(v) for k, v in (result.get("llm") or {}).items()},
+            "env_steps": _num(result.get("env_steps")), "train_time_s": _num(result.get("train_time_s")),
+            "phase_switch_iteration": _num(result.get("phase_switch_iteration")),
+            STEPS_TO: reached[0] if reached else math.nan}
+
+
+def runs_frame(runs: list[Any]) -> pd.DataFrame:
+    return pd.DataFrame([run_row(r) for r in runs])
+
+
+def evals_frame(runs: list[Any]) -> pd.DataFrame:
+    rows = [{**_identity(r), **{k: _num(v) for k, v in e.items()}} for r in runs for e in r.evals]
+    return pd.DataFrame(rows)
+
+
+def load_runs(path: str | Path, env: str | None = None, method: str | None = None,
+              sweep: str | None = None) -> pd.DataFrame:
+    """One row per finished run under ``path`` (runs in progress and unreadable ones are left
+    out, as ``ihac report`` leaves them out)."""
+    from .report import collect
+
+    return runs_frame(collect(Path(path), env, method, sweep).finished)
+
+
+def load_evals(path: str | Path, env: str | None = None, method: str | None = None,
+               sweep: str | None = None) -> pd.DataFrame:
+    """One row per evaluation of every finished run under ``path``."""
+    from .report import collect
+
+    return evals_frame(collect(Path(path), env, method, sweep).finished)
