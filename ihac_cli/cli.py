@@ -79,7 +79,8 @@ def train(
     runs_dir: RunsDir = Path("runs"),
     run_name: Annotated[str | None, typer.Option(help="Run directory name [default: ENV-METHOD-seedSEED].")] = None,
     set_: Annotated[list[str] | None, typer.Option("--set", help="Override any config field: --set learning_rate=3e-4 (repeatable).")] = None,
-    resume: Annotated[Path | None, typer.Option(help="Continue the interrupted run in this directory.")] = None,
+    resume: Annotated[Path | None, typer.Option(help="Continue the interrupted run in this directory. Its checkpoint "
+                                                     "pickles the envs and is unpickled: resume only your own runs.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     tensorboard: Annotated[bool, typer.Option("--tensorboard", help="Also write TensorBoard scalars under RUN_DIR/tensorboard "
                                                                     "(pip install 'ihac-cli[tensorboard]').")] = False,

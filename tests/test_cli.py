@@ -151,3 +151,24 @@ def test_gymnasium_ids_work_in_a_fresh_interpreter():
             "print('ok')\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() == "ok", done.stderr
+
+
+def test_eval_never_unpickles_code_from_a_run_directory(tmp_path, tiny_train_args):
+    """A run directory from elsewhere is data: a planted pickle that would run code on load is
+    refused with one line, and its code never runs."""
+    import pickle
+
+    assert _train(tmp_path, *tiny_train_args).exit_code == 0
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    for name in ("checkpoints/best.pt", "checkpoints/latest-weights.pt"):
+        (run / name).write_bytes(pickle.dumps({"net": Evil()}))
+    for which in ("best", "latest"):
+        result = runner.invoke(app, ["eval", str(run), "--checkpoint", which, "--episodes", "1"])
+        assert result.exit_code == 2 and "cannot be read as weights" in result.output
+    assert not marker.exists()
