@@ -1,0 +1,82 @@
+"""IHAC's hand-over from phase I to phase II, per setting, from finished runs (or their
+archived records): the student's evaluated success before and after the switch, training
+success, value loss, clip fraction and policy entropy in windows around it, env steps to a
+*sustained* success of 0.9 (the first evaluation from which the mean of ten consecutive
+evaluations is >= 0.9) and the final test.
+
+    python benchmarks/switch.py results/table1-oracle results/switch-kappa0 ... [--env KeyInBox]
+
+Each path is read with ``ihac_cli.results`` (the report's own DataFrame API); runs are grouped
+by env and setting (the config fields in which the settings differ name the row).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pandas as pd
+
+from ihac_cli.results import load_evals, load_runs
+
+SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
+
+
+def sustained(curve: pd.DataFrame, threshold: float = 0.9) -> float:
+    sr = curve["success_rate"].to_numpy()
+    if len(sr) < SUSTAIN:
+        return np.nan
+    ma = np.convolve(sr, np.ones(SUSTAIN) / SUSTAIN, mode="valid")
+    hits = np.nonzero(ma >= threshold)[0]
+    return float(curve["env_steps"].iloc[hits[0]]) if len(hits) else np.nan
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("paths", nargs="+")
+    ap.add_argument("--env", default=None)
+    args = ap.parse_args()
+    runs = pd.concat([load_runs(p, env=args.env, method="ihac") for p in args.paths], ignore_index=True)
+    evals = pd.concat([load_evals(p, env=args.env, method="ihac") for p in args.paths], ignore_index=True)
+    settings = {s: json.loads(s) for s in runs["setting"].unique()}
+    varying = sorted(f for f in set().union(*settings.values())
+                     if len({json.dumps(c.get(f)) for c in settings.values()}) > 1 and f != "env")
+    rows = []
+    for (env, setting), group in runs.groupby(["env", "setting"], sort=True):
+        label = ", ".join(f"{f}={settings[setting].get(f)}" for f in varying) or "the paper's"
+        per_run = []
+        for _, run in group.iterrows():
+            curve = evals[evals["path"] == run["path"]].sort_values("iteration")
+            switch = int(run["phase_switch_iteration"])
+            it = curve["iteration"]
+            switch_info = json.loads(open(f"{run['path']}/result.json").read()).get("switch") or {}
+            window = lambda a, b, c=curve, i=it: c.loc[(i > a) & (i <= b), "success_rate"].mean()  # noqa: E731
+            per_run.append({
+                "eval_before": window(switch - 100, switch), "eval_after_500": window(switch, switch + 500),
+                "eval_after_1500": window(switch + 500, switch + 1500), "eval_late": window(switch + 1500, 10**9),
+                "train_il_last50": (switch_info.get("il_last50") or {}).get("success_rate"),
+                "train_rl_first50": (switch_info.get("rl_first50") or {}).get("success_rate"),
+                "value_loss_rl_first50": (switch_info.get("rl_first50") or {}).get("value_loss"),
+                "value_loss_rl_51_500": (switch_info.get("rl_51_500") or {}).get("value_loss"),
+                "clip_rl_first50": (switch_info.get("rl_first50") or {}).get("clip_fraction"),
+                "entropy_end_il": switch_info.get("entropy_end_il"),
+                "steps_to_sustained_0.9": sustained(curve), "final": run["final_success_rate"],
+                "time_s": run["train_time_s"]})
+        frame = pd.DataFrame(per_run).astype(float)
+        reached = frame["steps_to_sustained_0.9"].dropna()
+        row = {"env": env, "setting": label, "seeds": len(frame)}
+        for col in frame.columns:
+            if col == "steps_to_sustained_0.9":
+                row[col] = (f"{reached.mean() / 1000:.0f}k" if len(reached) else "-") + f" ({len(reached)}/{len(frame)})"
+            elif col == "time_s":
+                row["minutes"] = f"{frame[col].mean() / 60:.1f}"
+            else:
+                row[col] = f"{frame[col].mean():.3f} ± {frame[col].std(ddof=0):.3f}"
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    print(table.T.to_string(header=False))
+
+
+if __name__ == "__main__":
+    main()
