@@ -93,6 +93,8 @@ def train(
     llm_temperature: Annotated[float | None, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature [default: 1.0].")] = None,
     llm_cache: LLMCache = None,
     no_llm_cache: NoLLMCache = False,
+    llm_allow_insecure: Annotated[bool, typer.Option("--llm-allow-insecure", help="Allow sending the API key over plain "
+                                                     "HTTP to a server off loopback.")] = False,
     llm_on_miss: Annotated[str | None, typer.Option("--llm-on-miss", envvar="IHAC_LLM_ON_MISS",
                                                     help="--llm answers:FILE, a prompt the set lacks: error, uniform, "
                                                          "ask:local or ask:openai [default: error].")] = None,
@@ -105,7 +107,8 @@ def train(
                  "run_name": run_name, "set": set_, "variant": variant, "llm": llm, "llm_mode": llm_mode,
                  "llm_model": llm_model, "llm_base_url": llm_base_url, "llm_samples": llm_samples,
                  "llm_temperature": llm_temperature, "llm_cache": llm_cache, "no_llm_cache": no_llm_cache or None,
-                 "llm_on_miss": llm_on_miss, "tensorboard": tensorboard or None}
+                 "llm_on_miss": llm_on_miss, "tensorboard": tensorboard or None,
+                 "llm_allow_insecure": llm_allow_insecure or None}
         given = [k for k, v in named.items() if v not in (None, [])]
         if given:
             raise UserError(f"--resume continues a run with its stored config; drop {', '.join('--' + g.replace('_', '-') for g in given)}")
@@ -120,7 +123,7 @@ def train(
             method = "ihac"
         llm_fields = {"variant": variant, "llm_backend": llm, "llm_mode": llm_mode, "llm_model": llm_model,
                       "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
-                      "llm_on_miss": llm_on_miss,
+                      "llm_on_miss": llm_on_miss, "llm_allow_insecure": llm_allow_insecure or None,
                       "llm_cache": "" if no_llm_cache else (str(llm_cache) if llm_cache else None)}
         if tensorboard:
             overrides["tensorboard"] = True

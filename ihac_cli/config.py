@@ -106,6 +106,7 @@ class TrainConfig:
     teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
     teacher_noise: float = 0.0  # uniform noise mixed into the option distribution (sensitivity)
     llm_backend: str = "local"  # teacher: local | openai | oracle | answers:FILE (a teacher answer set)
+    llm_allow_insecure: bool = False  # openai: allow an API key over plain HTTP to a host off loopback
     llm_on_miss: str = "error"  # answers:FILE, a prompt the set lacks: error | uniform | ask:local | ask:openai
     llm_mode: str = ""  # score | sample | choice; "" = the method's default (llm4teach: sample)
     llm_model: str = ""  # local: HF dir or .gguf ("" = embedded SmolLM2-135M); openai: model name
@@ -208,7 +209,7 @@ class TrainConfig:
 #: without them is read as having them at their defaults (``ihac report``, ``--resume``).
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
-                "anchor_kl_iterations", "llm_on_miss", "tensorboard")
+                "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:

@@ -29,7 +29,8 @@ import pandas as pd
 
 #: Config fields that do not make two runs different experiments; a group spans its seeds.
 NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
-                           "llm_max_retries", "llm_base_url", "final_eval_episodes", "tensorboard"})
+                           "llm_max_retries", "llm_base_url", "final_eval_episodes", "tensorboard",
+                           "llm_allow_insecure"})
 #: The success rate whose first crossing measures sample efficiency in the tables.
 SUCCESS_THRESHOLD = 0.9
 STEPS_TO = f"steps_to_{SUCCESS_THRESHOLD:g}"

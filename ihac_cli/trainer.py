@@ -86,7 +86,8 @@ def llm_settings(cfg: TrainConfig) -> LLMSettings:
     return LLMSettings(backend=cfg.llm_backend, mode=cfg.resolved_llm_mode, model=cfg.llm_model or None,
                        base_url=cfg.llm_base_url or None, samples=cfg.llm_samples, temperature=cfg.llm_temperature,
                        max_tokens=cfg.llm_max_tokens, seed=cfg.seed, cache_dir=cache, timeout=cfg.llm_timeout,
-                       max_retries=cfg.llm_max_retries, on_miss=cfg.llm_on_miss).validate()
+                       max_retries=cfg.llm_max_retries, on_miss=cfg.llm_on_miss,
+                       allow_insecure=cfg.llm_allow_insecure).validate()
 
 
 def make_teacher(cfg: TrainConfig, task: Task) -> Teacher | None:

@@ -14,6 +14,7 @@ import httpx
 import pytest
 
 from ihac_cli.envs import get_task
+from ihac_cli.errors import UserError
 from ihac_cli.llm.gateway import Gateway, LLMSettings
 from ihac_cli.llm.local import embedded_model_path
 from ihac_cli.llm.openai_backend import LLMServerError, OpenAIBackend
@@ -177,7 +178,7 @@ def test_a_server_dying_mid_run_loses_nothing_and_the_run_resumes(faulty, tmp_pa
             "--llm", "openai", "--llm-base-url", url, "--llm-model", "m", "--llm-mode", "choice",
             "--llm-cache", str(tmp_path / "cache"), "--runs-dir", str(tmp_path), "--run-name", "r",
             "--set", "pretrain_fraction=0.5", "--set", "trajectories_per_iteration=2", "--set", "checkpoint_every=1",
-            "--set", "eval_every=100", "--set", "eval_episodes=1"]
+            "--set", "eval_every=100", "--set", "eval_episodes=1", "--set", "final_eval_episodes=2"]
     # Healthy for the first requests, then it dies: every later request fails.
     script += ["ok"] * 3 + ["500"] * 10_000
     died = runner.invoke(app, [*args, "--set", "llm_max_retries=1"])
@@ -195,3 +196,35 @@ def test_a_server_dying_mid_run_loses_nothing_and_the_run_resumes(faulty, tmp_pa
     rows = (run / "metrics.csv").read_text().splitlines()[1:]
     assert [r.split(",")[0] for r in rows] == ["1", "2", "3", "4"]
     assert json.loads((run / "result.json").read_text())["status"] == "finished"
+
+
+def test_an_api_key_reaches_the_server_and_no_file(faulty, tmp_path, monkeypatch):
+    """A canary key: sent as the Authorization header, and found in no file under the run
+    directory or the prompt cache, nor in the output."""
+    from typer.testing import CliRunner
+
+    from ihac_cli.cli import app
+
+    url, _, seen = faulty
+    canary = "sk-canary-7f3a9c1e"
+    monkeypatch.setenv("OPENAI_API_KEY", canary)
+    result = CliRunner().invoke(app, [
+        "train", "--env", "SDK", "--method", "llmxhrl", "--iterations", "2", "--num-envs", "2", "--quiet",
+        "--llm", "openai", "--llm-base-url", url, "--llm-model", "m", "--llm-mode", "choice",
+        "--llm-cache", str(tmp_path / "cache"), "--runs-dir", str(tmp_path / "runs"),
+        "--set", "trajectories_per_iteration=2", "--set", "eval_every=100", "--set", "eval_episodes=1",
+        "--set", "final_eval_episodes=1"])
+    assert result.exit_code == 0, result.output
+    assert seen and all(h == f"Bearer {canary}" for h in seen)
+    files = [p for p in tmp_path.rglob("*") if p.is_file()]
+    assert len(files) > 5 and not any(canary.encode() in p.read_bytes() for p in files)
+    assert canary not in result.output
+
+
+def test_an_api_key_is_not_sent_over_plain_http_off_loopback():
+    with pytest.raises(UserError, match="refusing to send the API key over plain HTTP"):
+        OpenAIBackend("http://192.0.2.1:8000/v1", "m", api_key="sk-x")
+    OpenAIBackend("http://192.0.2.1:8000/v1", "m", api_key="sk-x", allow_insecure=True)  # said so explicitly
+    OpenAIBackend("https://api.example.org/v1", "m", api_key="sk-x")
+    OpenAIBackend("http://localhost:8000/v1", "m", api_key="sk-x")
+    OpenAIBackend("http://192.0.2.1:8000/v1", "m")  # no key, nothing to leak

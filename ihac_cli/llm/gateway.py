@@ -47,6 +47,7 @@ class LLMSettings:
     timeout: float = 30.0
     max_retries: int = 4
     on_miss: str = "error"  # answers:FILE only: error | uniform | ask:<backend>
+    allow_insecure: bool = False  # send an API key over plain HTTP to a host off loopback
 
     def validate(self) -> LLMSettings:
         if self.backend not in BACKENDS and not self.backend.startswith("answers:"):
@@ -83,7 +84,7 @@ def make_backend(settings: LLMSettings, api_key: str | None = None) -> Any:
 
         return OpenAIBackend(settings.base_url or "", settings.model or "",
                              api_key=api_key or os.environ.get("OPENAI_API_KEY"), timeout=settings.timeout,
-                             max_retries=settings.max_retries)
+                             max_retries=settings.max_retries, allow_insecure=settings.allow_insecure)
     return None  # oracle: the task's expert, no model at all
 
 

@@ -30,13 +30,18 @@ class OpenAIBackend:
     kind = "openai"
 
     def __init__(self, base_url: str, model: str, api_key: str | None = None, timeout: float = 30.0,
-                 max_retries: int = 4, backoff: float = 0.5, max_backoff: float = 8.0):
+                 max_retries: int = 4, backoff: float = 0.5, max_backoff: float = 8.0, allow_insecure: bool = False):
         if not base_url:
             raise UserError("the openai backend needs --llm-base-url (or IHAC_LLM_BASE_URL), e.g. http://127.0.0.1:8000/v1")
         if not model:
             raise UserError("the openai backend needs --llm-model (or IHAC_LLM_MODEL): the model name the server serves")
         self.base_url = base_url.rstrip("/")
         self.model = model
+        url = httpx.URL(self.base_url)
+        loopback = url.host in ("localhost", "::1") or url.host.startswith("127.")
+        if api_key and url.scheme == "http" and not loopback and not allow_insecure:
+            raise UserError(f"refusing to send the API key over plain HTTP to {url.host}; use https, a server on "
+                            "loopback, or --llm-allow-insecure")
         self.max_retries, self.backoff, self.max_backoff = max_retries, backoff, max_backoff
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self.client = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
