@@ -2,9 +2,10 @@
 
 For every MiniGrid task it writes out every state text Trans can produce (every subset of the
 task's objects seen, in Trans's order, times what the agent holds), asks the teacher about
-each with both prompts in score mode (IHAC, LLM×HRL, the variants, ``ihac llm agree``) and
-with the baseline prompt in sample mode for seeds 0-4 (LLM4Teach, the paper's 5 seeds), into
-a fresh prompt cache, then exports that cache as one set.
+each with both prompts in score mode (IHAC, LLM×HRL, the variants, ``ihac llm agree``) and,
+with ``--sample-seeds``, with the baseline prompt in sample mode for those run seeds
+(LLM4Teach: K = 5 generations per prompt and seed, 25x the score-mode work for five seeds),
+into a fresh prompt cache, then exports that cache as one set.
 
     python scripts/make_answer_sets.py --out ihac_cli/data/answers/smollm2-135m.jsonl.gz
 
@@ -47,7 +48,7 @@ def main() -> None:
     ap.add_argument("--llm", default="local")
     ap.add_argument("--llm-model", default=None)
     ap.add_argument("--llm-base-url", default=None)
-    ap.add_argument("--seeds", default="0,1,2,3,4", help="sample-mode seeds (the runs' seeds)")
+    ap.add_argument("--sample-seeds", default="", help="sample-mode answers for these run seeds, e.g. 0,1,2,3,4")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as cache:
         common = {"backend": args.llm, "model": args.llm_model, "base_url": args.llm_base_url, "cache_dir": cache}
@@ -60,7 +61,7 @@ def main() -> None:
                 labels = task.text_options(text)
                 for style in ("ihac", "baseline"):
                     score.option_distribution(task, text, labels, template=style)
-                for seed in map(int, args.seeds.split(",")):
+                for seed in [int(x) for x in args.sample_seeds.split(",") if x.strip()]:
                     sample = Gateway(LLMSettings(mode="sample", seed=seed, **common), backend=backend, cache=score.cache)
                     sample.option_distribution(task, text, labels, template="baseline")
             print(f"{name}: {len(texts)} state texts", flush=True)

@@ -122,7 +122,7 @@ def test_a_prompt_missing_from_the_set_is_an_error_or_uniform(made, tmp_path):
 @pytest.mark.parametrize("name", ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"])
 def test_the_shipped_set_answers_every_state_of_the_task(name):
     """Every state text met by random and expert-driven episodes is in the shipped set, for
-    every prompt and mode the methods use: runs with it never load the model."""
+    both prompts in score mode (IHAC, LLM×HRL, the variants): runs with it never load the model."""
     import numpy as np
 
     from ihac_cli.envs import get_task
@@ -130,7 +130,7 @@ def test_the_shipped_set_answers_every_state_of_the_task(name):
     from ihac_cli.llm.gateway import Gateway, LLMSettings
 
     task = get_task(name)
-    asks = [("score", "ihac", 0), ("score", "baseline", 0)] + [("sample", "baseline", s) for s in range(5)]
+    asks = [("score", "ihac", 0), ("score", "baseline", 0)]
     gateways = [(Gateway(LLMSettings(backend="answers:smollm2-135m", mode=m, seed=s, cache_dir=None)), style)
                 for m, style, s in asks]
     env, rng, expert = task.make_env(), np.random.default_rng(0), expert_chooser(task)
