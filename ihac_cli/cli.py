@@ -560,6 +560,11 @@ def llm_agree(
     llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
     llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = "ihac",
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
+    teacher_noise: Annotated[float, typer.Option("--teacher-noise", min=0.0, max=1.0,
+                                                 help="ε of the teacher-noise studies, applied as in training.")] = 0.0,
+    noise_kind: Annotated[str, typer.Option("--teacher-noise-kind", help="uniform or systematic.")] = "uniform",
+    noise_seed: Annotated[int, typer.Option("--noise-seed", min=0, help="The run seed the systematic noise is drawn "
+                                                                       "with.")] = 0,
 ) -> None:
     """Agreement of the teacher's top option with the expert's, and its success driving the ActionNet."""
     from .llm.agreement import agreement
@@ -569,7 +574,9 @@ def llm_agree(
     load_template(task.name, style=prompt)
     gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
                   no_llm_cache)
-    stats = agreement(gw, task, episodes, seed, template=prompt)
+    if noise_kind not in ("uniform", "systematic"):
+        raise UserError(f"--teacher-noise-kind must be uniform or systematic, got {noise_kind!r}")
+    stats = agreement(gw, task, episodes, seed, template=prompt, noise=(teacher_noise, noise_kind, noise_seed))
     if as_json:
         typer.echo(json.dumps(stats))
         return

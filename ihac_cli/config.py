@@ -104,7 +104,8 @@ class TrainConfig:
     ks_step: float = 0.005  # ... by this much per iteration ...
     ks_min: float = 0.1  # ... down to this
     teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
-    teacher_noise: float = 0.0  # uniform noise mixed into the option distribution (sensitivity)
+    teacher_noise: float = 0.0  # noise in the teacher's option distribution (the teacher-noise studies) ...
+    teacher_noise_kind: str = "uniform"  # ... uniform (mixed in) | systematic (confidently wrong on a share of prompts)
     llm_backend: str = "local"  # teacher: local | openai | oracle | answers:FILE (a teacher answer set)
     llm_allow_insecure: bool = False  # openai: allow an API key over plain HTTP to a host off loopback
     llm_on_miss: str = "error"  # answers:FILE, a prompt the set lacks: error | uniform | ask:local | ask:openai
@@ -169,6 +170,8 @@ class TrainConfig:
             raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle, answers:FILE")
         if self.llm_on_miss not in ("error", "uniform", "ask:local", "ask:openai"):
             raise UserError(f"llm_on_miss must be error, uniform, ask:local or ask:openai; got {self.llm_on_miss!r}")
+        if self.teacher_noise_kind not in ("uniform", "systematic"):
+            raise UserError(f"teacher_noise_kind must be uniform or systematic, got {self.teacher_noise_kind!r}")
         if self.llm_mode not in ("", "score", "sample", "choice"):
             raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
         if self.encoder not in ENCODERS:
@@ -209,7 +212,8 @@ class TrainConfig:
 #: without them is read as having them at their defaults (``ihac report``, ``--resume``).
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
-                "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure")
+                "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
+                "teacher_noise_kind")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:

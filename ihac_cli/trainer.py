@@ -95,7 +95,7 @@ def make_teacher(cfg: TrainConfig, task: Task) -> Teacher | None:
         return None
     gateway = Gateway(llm_settings(cfg))
     return Teacher(task, gateway, prompt_task=cfg.switches.prompt, smoothing=cfg.teacher_smoothing,
-                   noise=cfg.teacher_noise)
+                   noise=cfg.teacher_noise, noise_kind=cfg.teacher_noise_kind, seed=cfg.seed)
 
 def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
     if old is None:

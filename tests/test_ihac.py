@@ -143,3 +143,20 @@ def test_each_teacher_query_is_asked_once_across_rollouts():
         expected += buf.size * cfg.num_envs + truncated
     expected += int((1 - buf.ended[buf.size - 1]).sum().item())  # the last rollout's open s'
     assert sum(asked) == expected
+
+
+def test_systematic_teacher_noise_is_consistently_wrong_on_a_share_of_prompts():
+    from ihac_cli.algos.teacher import noisy
+
+    labels = ["explore", "go to key, pick up key", "go to door, open door"]
+    right = np.array([0.0, 1.0, 0.0])
+    texts = [f"state {i}" for i in range(4000)]
+    out = [noisy(right, t, labels, 0.25, "systematic", seed=3) for t in texts]
+    corrupted = [o for o in out if o[1] == 0.0]
+    assert 0.22 < len(corrupted) / len(texts) < 0.28
+    assert all(o.sum() == 1.0 and o.max() == 1.0 for o in corrupted)  # all mass on one wrong option
+    assert all(np.array_equal(noisy(right, t, labels, 0.25, "systematic", seed=3), o) for t, o in zip(texts[:200], out))
+    other_seed = [noisy(right, t, labels, 0.25, "systematic", seed=4)[1] == 0.0 for t in texts]
+    assert other_seed != [o[1] == 0.0 for o in out]  # another run seed corrupts other prompts
+    assert np.allclose(noisy(right, "s", labels, 0.3, "uniform"), 0.7 * right + 0.1)
+    assert noisy(right, "s", labels, 0.0, "systematic") is right

@@ -162,7 +162,7 @@ def test_shipped_grids_resolve_by_name(tmp_path):
     ppo = runner.invoke(app, ["sweep", "--grid", "table1-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
     assert ppo.exit_code == 0 and "(20 runs)" in ppo.output
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
-    assert missing.exit_code == 2 and "shipped grids: switch, table1, table1-500, table1-ppo" in missing.output
+    assert missing.exit_code == 2 and "shipped grids: switch, table1, table1-500, table1-ppo, teacher-quality" in missing.output
     assert not list(tmp_path.iterdir())
 
 

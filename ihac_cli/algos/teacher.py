@@ -3,32 +3,54 @@
 The same Trans, options and ActionNet serve every method, so methods differ only in how
 they use this distribution (DESIGN §2). ``smoothing`` mixes in a little of the uniform
 action distribution so that KL terms against π_LLM stay finite (the ActionNet is one-hot);
-``noise`` mixes uniform noise into the option distribution (the teacher-noise study).
+``noise`` corrupts the option distribution (the teacher-noise studies): ``uniform`` mixes in
+uniform noise; ``systematic`` makes the teacher confidently wrong in a fraction ``noise`` of
+the distinct prompts, chosen by a hash of the prompt and the run seed: there it puts all its
+mass on one wrong option, the same every time (a real small model fails like this: "drop
+key" with p = 0.98 in one state, right elsewhere).
 """
 
 from __future__ import annotations
+
+import hashlib
 
 import numpy as np
 
 from ..envs import Task
 from ..llm.gateway import Gateway
 
+NOISE_KINDS = ("uniform", "systematic")
+
+
+def noisy(probs: np.ndarray, text: str, labels: list[str], noise: float, kind: str = "uniform",
+          seed: int = 0) -> np.ndarray:
+    """The teacher's option distribution after the noise of the teacher-noise studies."""
+    if not noise:
+        return probs
+    if kind == "uniform":
+        return (1 - noise) * probs + noise / len(labels)
+    digest = hashlib.sha256(f"{seed}\x00{text}\x00{chr(0).join(labels)}".encode()).digest()
+    wrong = [i for i in range(len(labels)) if i != int(np.argmax(probs))]
+    if int.from_bytes(digest[:8], "big") / 2**64 >= noise or not wrong:
+        return probs
+    out = np.zeros_like(probs)
+    out[wrong[int.from_bytes(digest[8:16], "big") % len(wrong)]] = 1.0
+    return out
+
 
 class Teacher:
     def __init__(self, task: Task, gateway: Gateway, prompt_task: str | None = None, smoothing: float = 0.01,
-                 noise: float = 0.0):
+                 noise: float = 0.0, noise_kind: str = "uniform", seed: int = 0):
         self.task, self.gateway = task, gateway
         self.prompt_task = prompt_task  # which prompt template (baseline vs IHAC prompt)
-        self.smoothing, self.noise = smoothing, noise
+        self.smoothing, self.noise, self.noise_kind, self.seed = smoothing, noise, noise_kind, seed
 
     def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
         offered = self.task.options(obs)
         labels = [o.label for o in offered]
-        probs = self.gateway.option_distribution(self.task, self.task.trans(obs), labels, obs=obs,
-                                                 template=self.prompt_task)
-        if self.noise:
-            probs = (1 - self.noise) * probs + self.noise / len(labels)
-        return offered, probs
+        text = self.task.trans(obs)
+        probs = self.gateway.option_distribution(self.task, text, labels, obs=obs, template=self.prompt_task)
+        return offered, noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
 
     def action_probs(self, obs: np.ndarray) -> np.ndarray:
         """π_LLM(·|s) for one observation, shape (n_actions,)."""

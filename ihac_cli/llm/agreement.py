@@ -11,14 +11,21 @@ from ..evaluate import run_episodes
 from .gateway import Gateway
 
 
-def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray,
-                         template: str | None = None) -> tuple[list, np.ndarray]:
+def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray, template: str | None = None,
+                         noise: tuple[float, str, int] = (0.0, "uniform", 0)) -> tuple[list, np.ndarray]:
+    """The teacher's options and distribution in a state; ``noise`` = (ε, kind, run seed) of
+    the teacher-noise studies, applied as the trainer's Teacher applies it."""
+    from ..algos.teacher import noisy
+
     offered = task.options(obs)
     labels = [o.label for o in offered]
-    return offered, gateway.option_distribution(task, task.trans(obs), labels, obs=obs, template=template)
+    text = task.trans(obs)
+    dist = gateway.option_distribution(task, text, labels, obs=obs, template=template)
+    return offered, noisy(dist, text, labels, *noise)
 
 
-def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, template: str | None = None) -> dict[str, Any]:
+def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, template: str | None = None,
+              noise: tuple[float, str, int] = (0.0, "uniform", 0)) -> dict[str, Any]:
     """Drive ``episodes`` episodes with the expert; ask the teacher (prompt style
     ``template``) on every state and compare its top option with the expert's (per distinct
     prompt and per step). Then play the same seeds with the teacher's top option driving the
@@ -31,7 +38,7 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
         obs, _ = env.reset(seed=seed + k)
         done = False
         while not done:
-            offered, dist = teacher_distribution(gateway, task, obs, template)
+            offered, dist = teacher_distribution(gateway, task, obs, template, noise)
             expert = task.expert(obs)
             same = offered[int(np.argmax(dist))] == expert
             distinct[(task.trans(obs), tuple(o.label for o in offered))] = same
@@ -44,7 +51,7 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
     env.close()
 
     def teacher_acts(obs: np.ndarray) -> int:
-        offered, dist = teacher_distribution(gateway, task, obs, template)
+        offered, dist = teacher_distribution(gateway, task, obs, template, noise)
         return int(np.argmax(task.action_net(offered[int(np.argmax(dist))], obs)))
 
     driven = run_episodes(task, teacher_acts, episodes, seed)
