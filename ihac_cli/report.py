@@ -93,7 +93,7 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         if sweep_json.exists():
             try:
                 sweep_info = {**json.loads(sweep_json.read_text()), "dir": path.parent.name}
-            except json.JSONDecodeError:
+            except (ValueError, TypeError):  # not JSON, not UTF-8, not an object
                 out.skipped.append((path, "its sweep.json is corrupt"))
                 continue
         if sweep and (sweep_info is None or sweep not in (sweep_info["dir"], str(path.parent))):
@@ -101,7 +101,7 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         try:
             meta = json.loads(config_path.read_text())
             config = with_added_fields(meta["config"])
-        except (json.JSONDecodeError, KeyError, TypeError):
+        except (ValueError, KeyError, TypeError, AttributeError):  # not JSON, not UTF-8, not a config
             out.skipped.append((path, "config.json is corrupt"))
             continue
         written_by = (meta.get("versions") or {}).get("ihac-cli", "an unknown version")

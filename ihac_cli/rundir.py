@@ -35,16 +35,23 @@ LATEST_WEIGHTS = "checkpoints/latest-weights.pt"
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write to a temp file in the same folder, fsync, then rename over ``path``: a killed
     process leaves either the old file or the new one, never half of one."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
+    except OSError as exc:  # a full disk (ENOSPC), an I/O error (EIO), a read-only mount, ...
+        if tmp:
+            Path(tmp).unlink(missing_ok=True)
+        raise UserError(f"cannot write {path}: {exc.strerror or exc}; the previous version is intact; "
+                        "free space (or fix the disk) and rerun (a run continues with --resume)") from None
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        if tmp:
+            Path(tmp).unlink(missing_ok=True)
         raise
 
 
@@ -145,5 +152,5 @@ def load_run_config(run_dir: Path) -> TrainConfig:
     try:
         data = json.loads(path.read_text())
         return TrainConfig.from_dict(data["config"]).validate()
-    except (json.JSONDecodeError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:  # not JSON, not UTF-8, not a config
         raise UserError(f"{path} is corrupt ({exc.__class__.__name__}); the run cannot be used") from None

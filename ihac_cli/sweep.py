@@ -40,13 +40,13 @@ def parse_seeds(text: str) -> list[int]:
             part = part.strip()
             if "-" in part:
                 lo, hi = (int(x) for x in part.split("-", 1))
-                if hi < lo:
+                if hi < lo or hi - lo >= 10_000:
                     raise ValueError
                 seeds += range(lo, hi + 1)
             elif part:
                 seeds.append(int(part))
     except ValueError:
-        raise UserError(f"--seeds expects a range like 0-4 or a list like 0,1,2, got {text!r}") from None
+        raise UserError(f"--seeds expects a range like 0-4 (at most 10,000 seeds) or a list like 0,1,2, got {text!r}") from None
     if not seeds or min(seeds) < 0:
         raise UserError(f"--seeds expects non-negative seeds, got {text!r}")
     return sorted(set(seeds))

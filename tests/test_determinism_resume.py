@@ -77,3 +77,37 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
 
     done = [json.loads((d / "result.json").read_text()) for d in (run, tmp_path / "whole")]
     assert done[0]["final_test"] == done[1]["final_test"] and done[0]["best_test"] == done[1]["best_test"]
+
+
+@pytest.mark.parametrize("errno_name", ["ENOSPC", "EIO"])
+def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_exactly(tmp_path, monkeypatch, errno_name):
+    """A write fails mid-run: one clear error, the previous metrics, evaluations and
+    checkpoint intact; once space is back, --resume gives the uninterrupted run's rows."""
+    import errno
+    import os as os_module
+
+    from ihac_cli import rundir
+
+    args = [*ARGS, "--iterations", "8", "--runs-dir", str(tmp_path)]
+    real_fsync, calls = os_module.fsync, {"n": 0}
+
+    def failing_fsync(fd):
+        calls["n"] += 1
+        if calls["n"] == 9:  # partway through the run's writes
+            raise OSError(getattr(errno, errno_name), os_module.strerror(getattr(errno, errno_name)))
+        return real_fsync(fd)
+
+    monkeypatch.setattr(rundir.os, "fsync", failing_fsync)
+    died = runner.invoke(app, [*args, "--run-name", "full"])
+    run = tmp_path / "full"
+    assert died.exit_code == 2 and "cannot write" in died.output and "--resume" in died.output, died.output
+    assert len([line for line in died.output.splitlines() if line.startswith("error:")]) == 1
+    assert not list(run.rglob("*.tmp")) and not (run / "result.json").exists()
+    kept = _rows(run / "metrics.csv")
+    assert kept and torch.load(run / "checkpoints/latest.pt", weights_only=False)["progress"]["iteration"] >= 2
+    monkeypatch.setattr(rundir.os, "fsync", real_fsync)  # space is back
+    assert runner.invoke(app, ["train", "--resume", str(run), "--quiet"]).exit_code == 0
+    whole = runner.invoke(app, [*args, "--run-name", "whole"])
+    assert whole.exit_code == 0
+    assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
+    assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
