@@ -228,3 +228,84 @@ def test_an_api_key_is_not_sent_over_plain_http_off_loopback():
     OpenAIBackend("https://api.example.org/v1", "m", api_key="sk-x")
     OpenAIBackend("http://localhost:8000/v1", "m", api_key="sk-x")
     OpenAIBackend("http://192.0.2.1:8000/v1", "m")  # no key, nothing to leak
+
+
+@pytest.fixture
+def misbehaving():
+    """A loopback server that misbehaves in the ways real servers and proxies do."""
+    script: list[str] = []
+    hits = {"n": 0}
+
+    class Handler(BaseHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+        def _send(self, code, body, ctype="application/json", length=None, headers=()):
+            self.send_response(code)
+            for k, v in headers:
+                self.send_header(k, v)
+            self.send_header("content-type", ctype)
+            self.send_header("content-length", str(len(body) if length is None else length))
+            self.end_headers()
+            self.wfile.write(body)
+
+        def do_POST(self):
+            self.rfile.read(int(self.headers.get("content-length", 0)))
+            hits["n"] += 1
+            what = script.pop(0) if script else "ok"
+            ok = json.dumps(CHAT_OK).encode()
+            if what == "ok":
+                self._send(200, ok)
+            elif what == "slow":
+                time.sleep(1.0)
+                self._send(200, ok)
+            elif what == "truncated":
+                self._send(200, ok[: len(ok) // 2])
+            elif what == "html":
+                self._send(200, b"<html><body>502 Bad Gateway</body></html>", "text/html")
+            elif what == "shape":
+                self._send(200, b"[1, 2, 3]")
+            elif what == "nochoices":
+                self._send(200, b'{"id": "x"}')
+            elif what == "nousage":
+                self._send(200, json.dumps({k: v for k, v in CHAT_OK.items() if k != "usage"}).encode())
+            elif what == "midbody":
+                self._send(200, ok[:10], length=len(ok))  # promises more than it sends, then hangs up
+                self.connection.shutdown(socket.SHUT_RDWR)
+            elif what == "429":
+                self._send(429, b'{"error": "slow down"}', headers=[("Retry-After", "0")])
+
+    server = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{server.server_address[1]}/v1", script, hits
+    server.shutdown()
+
+
+@pytest.mark.parametrize("fault", ["slow", "truncated", "html", "midbody", "429"])
+def test_transient_misbehaviour_is_retried_and_billed_once(misbehaving, tmp_path, fault):
+    url, script, hits = misbehaving
+    script += [fault] * 3  # then healthy
+    gw = Gateway(LLMSettings(backend="openai", mode="choice", model="m", base_url=url, cache_dir=None),
+                 backend=_backend(url, max_retries=4))
+    dist = gw.option_distribution(TASK, "Agent sees box, holds nothing.", OPTIONS)
+    assert dist.sum() == pytest.approx(1.0) and hits["n"] == 4
+    totals = gw.ledger.totals()
+    assert totals["requests"] == 1 and totals["prompt_tokens"] == CHAT_OK["usage"]["prompt_tokens"]
+
+
+@pytest.mark.parametrize("fault,needle", [("html", "failed 3 times (a non-JSON answer)"),
+                                          ("429", "failed 3 times (HTTP 429)"),
+                                          ("shape", "not an object"), ("nochoices", "without choices")])
+def test_persistent_misbehaviour_is_one_clear_error(misbehaving, fault, needle):
+    url, script, _ = misbehaving
+    script += [fault] * 10
+    with pytest.raises(LLMServerError, match=needle.replace("(", r"\(").replace(")", r"\)")):
+        _backend(url, max_retries=2).generate("p", "s", temperature=0, max_tokens=5, seed=0)
+
+
+def test_an_answer_without_usage_is_taken_with_a_warning(misbehaving, capsys):
+    url, script, _ = misbehaving
+    script += ["nousage"]
+    text, usage = _backend(url).generate("p", "s", temperature=0, max_tokens=5, seed=0)
+    assert text and usage.prompt_tokens == 0
+    assert "reports no token usage" in capsys.readouterr().err

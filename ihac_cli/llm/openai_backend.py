@@ -11,6 +11,7 @@ is sent as a header and never written anywhere.
 from __future__ import annotations
 
 import random
+import sys
 import time
 from typing import Any
 
@@ -46,6 +47,7 @@ class OpenAIBackend:
         headers = {"Authorization": f"Bearer {api_key}"} if api_key else {}
         self.client = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
         self.retries = 0  # transient failures retried so far (for tests and logs)
+        self.warned_usage = False
 
     def _post(self, path: str, payload: dict[str, Any]) -> dict[str, Any]:
         last = ""
@@ -58,10 +60,19 @@ class OpenAIBackend:
             else:
                 if response.status_code < 300:
                     try:
-                        return response.json()
-                    except ValueError:
-                        raise LLMServerError(f"LLM server at {self.base_url} sent a non-JSON answer to {path}") from None
-                if response.status_code in TRANSIENT_STATUS or response.status_code >= 500:
+                        data = response.json()
+                    except ValueError:  # truncated JSON, a proxy's HTML page: worth another try
+                        last = "a non-JSON answer"
+                    else:
+                        if not isinstance(data, dict):
+                            raise LLMServerError(f"LLM server at {self.base_url} answered {path} with JSON that is "
+                                                 "not an object; is --llm-base-url an OpenAI-compatible /v1?")
+                        if "usage" not in data and not self.warned_usage:
+                            self.warned_usage = True
+                            print(f"warning: LLM server at {self.base_url} reports no token usage; its answers are "
+                                  "counted with 0 tokens", file=sys.stderr)
+                        return data
+                elif response.status_code in TRANSIENT_STATUS or response.status_code >= 500:
                     last = f"HTTP {response.status_code}"
                     wait = _retry_after(response)
                 else:
