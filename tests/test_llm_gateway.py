@@ -140,3 +140,54 @@ def test_bad_settings_are_clear_errors():
         LLMSettings(backend="gpt").validate()
     with pytest.raises(UserError, match="unknown LLM mode"):
         LLMSettings(mode="vote").validate()
+
+
+_WRITER = """
+import sys
+from ihac_cli.llm.cache import PromptCache
+cache = PromptCache(sys.argv[1], required=True)
+who, n = sys.argv[2], int(sys.argv[3])
+for i in range(n):
+    cache.set(f"shared-{i}", {"value": [i], "usage": {"prompt_tokens": i, "completion_tokens": 0}})
+    cache.set(f"{who}-{i}", {"value": who, "usage": {"prompt_tokens": 1, "completion_tokens": 0}})
+cache.close()
+"""
+
+
+def test_two_processes_writing_one_cache_lose_and_damage_nothing(tmp_path):
+    import subprocess
+    import sys
+
+    directory = tmp_path / "shared"
+    procs = [subprocess.Popen([sys.executable, "-c", _WRITER, str(directory), who, "300"]) for who in ("a", "b")]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    cache = PromptCache(directory, required=True)
+    for i in range(300):
+        assert cache.get(f"shared-{i}")["value"] == [i]
+        assert cache.get(f"a-{i}")["value"] == "a" and cache.get(f"b-{i}")["value"] == "b"
+    assert cache.stats()["entries"] == 900
+    cache.close()
+
+
+def test_a_planted_pickle_in_the_cache_is_a_miss_with_a_warning_and_never_runs(tmp_path, capsys):
+    import diskcache
+
+    marker = tmp_path / "pwned"
+
+    class Evil:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    settings = LLMSettings(backend="local", mode="score", cache_dir=str(tmp_path / "c"))
+    gw = Gateway(settings, backend=Scripted(scores=[[-1.0], [-2.0]]))
+    gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS)
+    key = next(iter(gw.cache.memory))
+    gw.cache.close()
+    raw = diskcache.Cache(str(tmp_path / "c"))  # another program, pickling as diskcache does
+    raw.set(key, Evil())
+    raw.set("other", "not json {")
+    raw.close()
+    again = Gateway(settings, backend=Scripted(scores=[[-1.0], [-2.0]]))
+    dist = again.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS)
+    assert abs(dist.sum() - 1) < 1e-9 and again.ledger.totals()["requests"] == 1  # answered anew
+    assert not marker.exists() and "are ignored and answered anew" in capsys.readouterr().err

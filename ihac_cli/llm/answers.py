@@ -70,8 +70,10 @@ def export_answers(cache: PromptCache, out: Path, task: str | None = None, model
     if cache.disk is None:
         raise UserError("the prompt cache has no disk directory to export from; pass --llm-cache DIR")
     entries, skipped = [], 0
-    for key in sorted(cache.disk.iterkeys()):
-        record = cache.disk.get(key)
+    from .cache import FOREIGN
+
+    for key in sorted(k for k in cache.disk.iterkeys() if k != FOREIGN):
+        record = cache.get(key)
         if not isinstance(record, dict) or "request" not in record:
             skipped += int(key != "__probe__")  # written by ihac 0.1, without its request
             continue

@@ -2,8 +2,11 @@
 
 Keys are sha256 of the sorted JSON of what determines an answer (backend kind, model,
 prompt, options, mode, decoding parameters, sample index); never an API key or base URL,
-so a cache is shareable and safe to publish. A corrupt or unwritable directory costs a
-one-line warning and the run continues uncached, unless the user insisted on that cache.
+so a cache is shareable and safe to publish. Values are stored as JSON text, never pickled:
+a cache directory from elsewhere is data, and an entry that is not ihac's JSON (a pickle
+written by another program or by ihac 0.1, a damaged value) is a miss with a warning, never
+unpickled. A corrupt or unwritable directory costs a one-line warning and the run continues
+uncached, unless the user insisted on that cache.
 """
 
 from __future__ import annotations
@@ -16,6 +19,33 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import UserError
+
+FOREIGN = "\x00foreign\x00"  # what DataDisk returns for a key or value it will not decode
+
+
+def _data_disk():
+    import diskcache
+    from diskcache.core import MODE_PICKLE
+
+    class DataDisk(diskcache.Disk):
+        """diskcache's storage with JSON values and no unpickling of keys or values."""
+
+        def store(self, value, read, key=diskcache.core.UNKNOWN):
+            return super().store(json.dumps(value, sort_keys=True, separators=(",", ":")), read, key=key)
+
+        def fetch(self, mode, filename, value, read):
+            if mode == MODE_PICKLE:
+                return FOREIGN
+            data = super().fetch(mode, filename, value, read)
+            try:
+                return json.loads(data.decode() if isinstance(data, bytes) else data)
+            except (ValueError, AttributeError):
+                return FOREIGN
+
+        def get(self, key, raw):
+            return super().get(key, raw) if raw else FOREIGN
+
+    return DataDisk
 
 
 def cache_key(**parts: Any) -> str:
@@ -34,6 +64,7 @@ class PromptCache:
     def __init__(self, directory: Path | None, required: bool = False):
         self.memory: dict[str, Any] = {}
         self.disk = None
+        self.warned = False
         self.directory = directory
         if directory is None:
             return
@@ -41,7 +72,7 @@ class PromptCache:
             import diskcache
 
             Path(directory).mkdir(parents=True, exist_ok=True)
-            self.disk = diskcache.Cache(str(directory), size_limit=2**34)
+            self.disk = diskcache.Cache(str(directory), size_limit=2**34, disk=_data_disk())
             self.disk.get("__probe__")  # a corrupt database fails here, not mid-run
         except Exception as exc:  # sqlite3.DatabaseError, OSError, ...
             message = f"LLM cache {directory} is unusable ({exc.__class__.__name__}: {exc})"
@@ -57,9 +88,18 @@ class PromptCache:
                 value = self.disk.get(key)
             except Exception:
                 value = None
+            if value == FOREIGN or (value is not None and not isinstance(value, dict)):
+                self._warn_foreign()
+                value = None
             if value is not None:
                 self.memory[key] = value
         return value
+
+    def _warn_foreign(self) -> None:
+        if not self.warned:
+            self.warned = True
+            print(f"warning: LLM cache {self.directory} holds entries that are not ihac's JSON (damaged, or written "
+                  "by another program or ihac 0.1); they are ignored and answered anew", file=sys.stderr)
 
     def set(self, key: str, value: Any) -> None:
         self.memory[key] = value
