@@ -111,3 +111,45 @@ def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_exactly(tmp_path, m
     assert whole.exit_code == 0
     assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
     assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
+
+
+def _soak(tmp_path, kills: int, iterations: int, seed: int = 0) -> None:
+    """Kill `ihac train` with SIGKILL at `kills` random moments (during checkpoints and CSV
+    writes too: the moments are uniform in time), resuming after each; the result must equal
+    the uninterrupted run row for row."""
+    import random
+
+    rng = random.Random(seed)
+    run = tmp_path / "soaked"
+    cmd = [sys.executable, "-m", "ihac_cli.cli", *ARGS, "--iterations", str(iterations), "--runs-dir", str(tmp_path),
+           "--run-name", "soaked"]
+    survived = 0
+    for k in range(kills):
+        proc = subprocess.Popen(cmd if k == 0 else [sys.executable, "-m", "ihac_cli.cli", "train", "--resume",
+                                                    str(run), "--quiet"],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        # Let it start (imports take ~2 s) and make some progress, then kill it anywhere.
+        time.sleep(2.0 + rng.uniform(0.0, 1.5))
+        if proc.poll() is not None:
+            break  # it finished before this kill
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        survived += 1
+    finishing = runner.invoke(app, ["train", "--resume", str(run), "--quiet"] if run.exists() else
+                              [*ARGS, "--iterations", str(iterations), "--runs-dir", str(tmp_path), "--run-name", "soaked"])
+    assert finishing.exit_code == 0, finishing.output
+    whole = runner.invoke(app, [*ARGS, "--iterations", str(iterations), "--runs-dir", str(tmp_path), "--run-name", "whole"])
+    assert whole.exit_code == 0
+    assert survived >= min(kills, 2), "the run finished before it could be killed"
+    assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
+    assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
+    assert not list(run.rglob("*.tmp"))
+
+
+def test_three_random_kills_lose_nothing(tmp_path):
+    _soak(tmp_path, kills=3, iterations=80)
+
+
+@pytest.mark.slow
+def test_twenty_random_kills_lose_nothing(tmp_path):
+    _soak(tmp_path, kills=20, iterations=600, seed=1)

@@ -152,6 +152,39 @@ def test_a_sweep_killed_mid_run_resumes_where_it_stopped(tmp_path):
         assert [int(r["iteration"]) for r in rows] == list(range(1, 31))
 
 
+@pytest.mark.slow
+def test_a_sweep_on_two_workers_killed_five_times_finishes_every_run_once(tmp_path):
+    import json
+    import os
+    import random
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    sw = tmp_path / "sw"
+    args = ["ablate", "--env", "SDK", "--variant", "Base", "--variant", "NP+NS+IL+TV", "--seeds", "0-2",
+            "--sweep-dir", str(sw), "--workers", "2", "--iterations", "40", "--llm", "oracle", "--set", "num_envs=2",
+            "--set", "trajectories_per_iteration=2", "--set", "eval_every=10", "--set", "eval_episodes=1",
+            "--set", "checkpoint_every=3", "--set", "final_eval_episodes=2"]
+    rng = random.Random(5)
+    for _ in range(5):
+        proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *args], stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+        time.sleep(3.0 + rng.uniform(0, 3))
+        os.killpg(proc.pid, signal.SIGKILL)  # the sweep and both workers
+        proc.wait()
+    done = runner.invoke(app, args)
+    assert done.exit_code == 0, done.output
+    runs = sorted(p.name for p in sw.iterdir() if p.is_dir())
+    assert runs == [f"{v}-seed{s}" for v in ("Base", "NP+NS+IL+TV") for s in range(3)]
+    for name in runs:
+        rows = _rows(sw / name)
+        assert [int(r["iteration"]) for r in rows] == list(range(1, 41))  # each iteration once
+        assert json.loads((sw / name / "result.json").read_text())["iterations"] == 40
+    assert not list(sw.rglob("*.tmp"))
+
+
 def test_shipped_grids_resolve_by_name(tmp_path):
     table1 = runner.invoke(app, ["sweep", "--grid", "table1", "--runs-dir", str(tmp_path), "--dry-run"])
     assert table1.exit_code == 0, table1.output
