@@ -25,7 +25,7 @@ from . import rundir
 from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
-from .results import STEPS_TO, runs_frame
+from .results import STEPS_TO, SUCCESS_THRESHOLD, runs_frame
 
 METHOD_LABEL = {"ihac": "IHAC", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
@@ -325,6 +325,67 @@ def sensitivity_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
     return out
 
 
+def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
+    """The teacher-quality curve: runs with systematic teacher noise, per task × method × ε:
+    the noisy teacher's measured agreement with the expert, final success, env steps to 0.9."""
+    rows = []
+    if frame.empty or "teacher_noise_kind" not in frame:
+        return rows
+    mine = frame[frame["teacher_noise_kind"] == "systematic"]
+    for (task, method, eps), setting, g in _experiments(mine, ["env", "method", "teacher_noise"]):
+        agree = g["agreement_steps"].dropna() if "agreement_steps" in g else []
+        rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "epsilon": f"{eps:g}",
+                     "setting": setting, "seeds": str(len(g)),
+                     "agreement": _ms(agree, 3) if len(agree) else ("1.000 ± 0.000" if eps == 0 else ""),
+                     "final_success_rate": _ms(g["final_success_rate"].dropna()),
+                     STEPS_TO: _steps_to_success(g)})
+    return rows
+
+
+def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
+    """Final success and env steps to 0.9 against ε and against the measured agreement, one
+    line per method (mean ± std over seeds)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    if frame.empty or "teacher_noise_kind" not in frame:
+        return written
+    mine = frame[frame["teacher_noise_kind"] == "systematic"].copy()
+    if "agreement_steps" not in mine:
+        mine["agreement_steps"] = np.nan
+    mine.loc[mine["teacher_noise"] == 0, "agreement_steps"] = mine.loc[mine["teacher_noise"] == 0,
+                                                                        "agreement_steps"].fillna(1.0)
+    for task, part in mine.groupby("env"):
+        fig, axes = plt.subplots(2, 2, figsize=(10, 8))
+        for method, g in part.groupby("method"):
+            stats = g.groupby("teacher_noise").agg(agree=("agreement_steps", "mean"),
+                                                   success=("final_success_rate", "mean"),
+                                                   success_sd=("final_success_rate", lambda x: np.std(x)),
+                                                   steps=(STEPS_TO, "mean"))
+            label = METHOD_LABEL.get(method, method)
+            for col, x_name in enumerate(("epsilon", "agreement")):
+                x = stats.index.to_numpy() if x_name == "epsilon" else stats["agree"].to_numpy()
+                axes[0, col].errorbar(x, stats["success"], yerr=stats["success_sd"], marker="o", label=label, capsize=3)
+                axes[1, col].plot(x, stats["steps"], marker="o", label=label)
+                axes[0, col].set_xlabel("ε (share of prompts the teacher gets confidently wrong)" if col == 0
+                                        else "measured agreement with the expert (per step)")
+                axes[1, col].set_xlabel(axes[0, col].get_xlabel())
+        axes[0, 0].set_ylabel(f"{task}: final success")
+        axes[1, 0].set_ylabel(f"env steps to success {SUCCESS_THRESHOLD:g} (seeds that got there)")
+        axes[0, 0].legend(fontsize="small")
+        fig.tight_layout()
+        path = out_dir / f"teacher-quality-{task}.png"
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80)
+        plt.close(fig)
+        rundir.atomic_write_bytes(path, buf.getvalue())
+        written.append(path)
+    return written
+
+
 def to_markdown(rows: list[dict[str, str]]) -> str:
     if not rows:
         return "(no runs)\n"
@@ -425,6 +486,9 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     tables = {**results_tables(frame), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame)}
     for param, rows in sensitivity_tables(frame).items():
         tables[f"sensitivity-{param}"] = rows
+    quality = teacher_quality(frame)
+    if quality:
+        tables["teacher-quality"] = quality
     figures: list[Path] = []
     if out_dir is None:
         return {"found": found, "tables": tables, "figures": figures, "frame": frame}
@@ -439,6 +503,7 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     def swept(r: Run) -> str:
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
 
+    figures += plot_teacher_quality(frame, out_dir)
     for kind, label_of in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
             figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir, smooth=smooth)

@@ -219,6 +219,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     if scalars is not None:
         scalars.close()
     final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
+    agreement = teacher_agreement(cfg, task) if teacher is not None and cfg.teacher_noise else None
 
     result = {
         "status": "finished",
@@ -234,6 +235,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "final_test": final_test,
         "best_test": best_test,
         "switch": _switch_summary(metrics, n_il),
+        # The teacher-noise studies: how often the noisy teacher's top option was the expert's.
+        "teacher_agreement": agreement,
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
@@ -267,6 +270,17 @@ def final_tests(cfg: TrainConfig, task: Task, net: ActorCritic, obs_shape: tuple
 #: Windows of iterations around IHAC's switch summarised in result.json: (name, first, last)
 #: relative to the first phase-II iteration (0).
 SWITCH_WINDOWS = (("il_last50", -50, 0), ("rl_first50", 0, 50), ("rl_51_500", 50, 500))
+
+
+def teacher_agreement(cfg: TrainConfig, task: Task, episodes: int = 20) -> dict[str, Any]:
+    """The run's noisy teacher against the expert on expert-driven episodes (a gateway of its
+    own, so the run's ledger is untouched; its answers come from the prompt cache)."""
+    from .llm.agreement import agreement
+
+    stats = agreement(Gateway(llm_settings(cfg)), task, episodes, cfg.eval_seed, template=cfg.switches.prompt,
+                      noise=(cfg.teacher_noise, cfg.teacher_noise_kind, cfg.seed))
+    return {**{k: stats[k] for k in ("agreement_steps", "agreement_distinct", "expert_probability", "distinct_prompts")},
+            "agreement_episodes": stats["episodes"]}
 
 
 def _switch_summary(metrics: list[dict[str, Any]], n_il: int) -> dict[str, Any] | None:

@@ -262,3 +262,25 @@ def test_report_formats_and_markdown_on_stdout(runs, tmp_path):
     assert not (tmp_path / "-").exists()
     bad = runner.invoke(app, ["report", "--runs", str(runs), "--format", "xlsx"])
     assert bad.exit_code == 2 and "--format takes csv, md and/or json" in bad.output
+
+
+def test_the_teacher_quality_curve(tmp_path):
+    """Runs with systematic teacher noise record the noisy teacher's measured agreement, and the
+    report draws success against ε and against that agreement, one line per method."""
+    root = tmp_path / "runs"
+    for method in ("ihac", "llmxhrl"):
+        for eps in ("0", "0.5"):
+            result = runner.invoke(app, ["train", "--env", "KIB", "--method", method, "--runs-dir", str(root),
+                                         "--run-name", f"{method}-{eps}", *TINY, "--set", f"teacher_noise={eps}",
+                                         "--set", "teacher_noise_kind=systematic"])
+            assert result.exit_code == 0, result.output
+    noisy = json.loads((root / "ihac-0.5" / "result.json").read_text())["teacher_agreement"]
+    assert 0 <= noisy["agreement_steps"] < 1 and noisy["agreement_episodes"] == 20
+    assert json.loads((root / "ihac-0" / "result.json").read_text())["teacher_agreement"] is None
+    done = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert done.exit_code == 0, done.output
+    rows = _csv(tmp_path / "out" / "teacher-quality.csv")
+    assert [(r["method"], r["epsilon"]) for r in rows] == [("IHAC", "0"), ("IHAC", "0.5"), ("LLMxHRL", "0"),
+                                                           ("LLMxHRL", "0.5")]
+    assert rows[1]["agreement"].startswith(f"{noisy['agreement_steps']:.3f}")
+    assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
