@@ -118,6 +118,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     evals: list[dict[str, Any]] = []
 
     ckpt_path = run_dir / rundir.LATEST
+    if resume:
+        rundir.remove_stale_temps(run_dir)  # a SIGKILL mid-write leaves its temp file behind
     if resume and ckpt_path.exists():
         try:
             ckpt = torch.load(ckpt_path, weights_only=False)
