@@ -18,6 +18,7 @@ import json
 import numpy as np
 import pandas as pd
 
+from ihac_cli.config import TrainConfig
 from ihac_cli.results import load_evals, load_runs
 
 SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
@@ -42,9 +43,11 @@ def main() -> None:
     settings = {s: json.loads(s) for s in runs["setting"].unique()}
     varying = sorted(f for f in set().union(*settings.values())
                      if len({json.dumps(c.get(f)) for c in settings.values()}) > 1 and f != "env")
+    defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)
     rows = []
     for (env, setting), group in runs.groupby(["env", "setting"], sort=True):
-        label = ", ".join(f"{f}={settings[setting].get(f)}" for f in varying) or "the paper's"
+        label = ", ".join(f"{f}={settings[setting].get(f)}" for f in varying
+                          if settings[setting].get(f) != getattr(defaults, f, None)) or "the paper's"
         per_run = []
         for _, run in group.iterrows():
             curve = evals[evals["path"] == run["path"]].sort_values("iteration")
