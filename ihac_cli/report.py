@@ -375,15 +375,21 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
                 axes[1, col].set_xlabel(axes[0, col].get_xlabel())
         axes[0, 0].set_ylabel(f"{task}: final success")
         axes[1, 0].set_ylabel(f"env steps to success {SUCCESS_THRESHOLD:g} (seeds that got there)")
-        axes[0, 0].legend(fontsize="small")
-        fig.tight_layout()
-        path = out_dir / f"teacher-quality-{task}.png"
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=80)
-        plt.close(fig)
-        rundir.atomic_write_bytes(path, buf.getvalue())
-        written.append(path)
+        written.append(_save_figure(fig, axes, out_dir / f"teacher-quality-{task}.png"))
     return written
+
+
+def _save_figure(fig: Any, axes: Any, path: Path) -> Path:
+    """Legend, layout, PNG written atomically, figure closed."""
+    import matplotlib.pyplot as plt
+
+    axes[0, 0].legend(fontsize="small")
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=80)
+    plt.close(fig)
+    rundir.atomic_write_bytes(path, buf.getvalue())
+    return path
 
 
 def to_markdown(rows: list[dict[str, str]]) -> str:
@@ -449,14 +455,7 @@ def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", 
                         ax.axvline(switch, linestyle="--", color=line.get_color(), linewidth=1)
                     ax.set_title(f"{task}: {title}" + (f" (moving average of {smooth})" if smooth > 1 else ""))
                     ax.set_xlabel(x_name.replace("_", " "))
-        axes[0, 0].legend(fontsize="small")
-        fig.tight_layout()
-        path = out_dir / (f"{name}.png" if task in name else f"{name}-{task}.png")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png", dpi=80)
-        plt.close(fig)
-        rundir.atomic_write_bytes(path, buf.getvalue())
-        written.append(path)
+        written.append(_save_figure(fig, axes, out_dir / (f"{name}.png" if task in name else f"{name}-{task}.png")))
     return written
 
 
