@@ -129,8 +129,13 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
             metrics = rundir.read_csv(path / rundir.METRICS)
             if not evals:
                 raise ValueError("eval.csv has no rows")
-            float(evals[-1]["success_rate"])
-        except (json.JSONDecodeError, ValueError, KeyError) as exc:
+            for row in evals:  # a truncated file ends in a short row: its missing fields read as None
+                if any(row.get(k) in (None, "") for k in ("iteration", "env_steps", "success_rate")):
+                    raise ValueError(f"eval.csv row {row.get('iteration')!r} is incomplete")
+                float(row["success_rate"]), float(row["env_steps"])
+            if not isinstance(result, dict):
+                raise ValueError("result.json is not an object")
+        except (ValueError, KeyError, TypeError) as exc:
             out.skipped.append((path, f"unreadable results ({exc.__class__.__name__}: {exc})"))
             continue
         out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))

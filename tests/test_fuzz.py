@@ -20,7 +20,10 @@ from ihac_cli.sweep import grid_file, parse_seeds
 
 runner = CliRunner()
 LABELS = ["explore", "go to key, pick up key", "go to door 1, open door 1", "go to door 2, open door 2", "drop key"]
-FAST = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+# derandomize: every run draws the same examples, so CI is not flaky; to explore further, set
+# derandomize=False (and a larger max_examples) locally: each failure found becomes a fix + a case.
+FAST = settings(max_examples=150, deadline=None, derandomize=True,
+                suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 @FAST
@@ -82,7 +85,7 @@ def test_typed_in_states_give_options_or_nothing_worse(name, text):
     assert labels[0] == "explore" and all(isinstance(x, str) for x in labels)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(st.sampled_from(task_names()), st.integers(0, 2**31 - 1), st.lists(st.integers(0, 5), max_size=60))
 def test_trans_never_raises_and_depends_only_on_the_state(name, seed, actions):
     task = get_task(name)
@@ -107,7 +110,8 @@ def good_run(tmp_path_factory):
     return root / "SimpleDoorKey-ppo-seed0"
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(st.sampled_from(["config.json", "eval.csv", "result.json"]),
        st.one_of(st.just(b""), st.binary(max_size=64), st.integers(0, 400)))
 def test_report_survives_damaged_run_files(tmp_path_factory, good_run, name, damage):
@@ -124,6 +128,15 @@ def test_report_survives_damaged_run_files(tmp_path_factory, good_run, name, dam
     assert sorted(p for p in root.rglob("*")) == before
     if result.exit_code == 2:
         assert result.output.strip().splitlines()[-1].startswith("error: ")
+
+
+def test_a_truncated_eval_csv_is_skipped_with_its_reason(good_run, tmp_path):
+    root = tmp_path / "runs"
+    shutil.copytree(good_run, root / "r")
+    data = (root / "r" / "eval.csv").read_bytes()
+    (root / "r" / "eval.csv").write_bytes(data[:114])  # the case hypothesis found: a short last row
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2 and "unreadable results" in result.output and "Traceback" not in result.output
 
 
 def test_trans_of_a_hand_made_state_is_stable():
