@@ -53,17 +53,16 @@ def main() -> None:
             curve = evals[evals["path"] == run["path"]].sort_values("iteration")
             switch = int(run["phase_switch_iteration"])
             it = curve["iteration"]
-            switch_info = json.loads(open(f"{run['path']}/result.json").read()).get("switch") or {}
             window = lambda a, b, c=curve, i=it: c.loc[(i > a) & (i <= b), "success_rate"].mean()  # noqa: E731
             per_run.append({
                 "eval_before": window(switch - 100, switch), "eval_after_500": window(switch, switch + 500),
                 "eval_after_1500": window(switch + 500, switch + 1500), "eval_late": window(switch + 1500, 10**9),
-                "train_il_last50": (switch_info.get("il_last50") or {}).get("success_rate"),
-                "train_rl_first50": (switch_info.get("rl_first50") or {}).get("success_rate"),
-                "value_loss_rl_first50": (switch_info.get("rl_first50") or {}).get("value_loss"),
-                "value_loss_rl_51_500": (switch_info.get("rl_51_500") or {}).get("value_loss"),
-                "clip_rl_first50": (switch_info.get("rl_first50") or {}).get("clip_fraction"),
-                "entropy_end_il": switch_info.get("entropy_end_il"),
+                "train_il_last50": run.get("switch_il_last50_success_rate"),
+                "train_rl_first50": run.get("switch_rl_first50_success_rate"),
+                "value_loss_rl_first50": run.get("switch_rl_first50_value_loss"),
+                "value_loss_rl_51_500": run.get("switch_rl_51_500_value_loss"),
+                "clip_rl_first50": run.get("switch_rl_first50_clip_fraction"),
+                "entropy_end_il": run.get("switch_entropy_end_il"),
                 "steps_to_sustained_0.9": sustained(curve), "final": run["final_success_rate"],
                 "time_s": run["train_time_s"]})
         frame = pd.DataFrame(per_run).astype(float)

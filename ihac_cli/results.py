@@ -7,7 +7,8 @@ functions).
   bookkeeping, as JSON), its final figures (``final_<metric>``: the last checkpoint on the
   fixed final test set, or the last evaluation for runs without one), the best checkpoint's
   (``best_<metric>``), the LLM ledger (``llm_<column>``), env steps, training time and env
-  steps to the first evaluation at success ≥ 0.9 (``steps_to_0.9``).
+  steps to the first evaluation at success ≥ 0.9 (``steps_to_0.9``), and IHAC's switch
+  (``switch_<key>``, ``switch_<window>_<metric>``).
 - ``load_evals(path)``: one row per evaluation (the curves): run identity columns plus
   every eval.csv column as a number.
 
@@ -78,7 +79,20 @@ def run_row(run: Any) -> dict[str, Any]:
             "env_steps": _num(result.get("env_steps")), "train_time_s": _num(result.get("train_time_s")),
             "phase_switch_iteration": _num(result.get("phase_switch_iteration")),
             **{k: _num(v) for k, v in (result.get("teacher_agreement") or {}).items()},
+            **_switch_columns(result.get("switch") or {}),
             STEPS_TO: reached[0] if reached else math.nan}
+
+
+def _switch_columns(switch: dict[str, Any]) -> dict[str, float]:
+    """result.json's IHAC switch summary as flat columns: ``switch_<key>`` and
+    ``switch_<window>_<metric>``."""
+    out = {}
+    for key, value in switch.items():
+        if isinstance(value, dict):
+            out.update({f"switch_{key}_{k}": _num(v) for k, v in value.items()})
+        else:
+            out[f"switch_{key}"] = _num(value)
+    return out
 
 
 def runs_frame(runs: list[Any]) -> pd.DataFrame:

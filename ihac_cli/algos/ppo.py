@@ -36,10 +36,9 @@ class RolloutState:
     ep_return: np.ndarray
     ep_length: np.ndarray
     #: π_LLM of ``obs`` where a rollout's end already asked the teacher about it (IHAC's
-    #: phase I needs π_LLM(s') of the last step); the next rollout reuses these answers, so
-    #: each teacher query is asked and counted once.
+    #: phase I needs π_LLM(s') of the last step), NaN rows where it did not; the next
+    #: rollout reuses these answers, so each teacher query is asked and counted once.
     teacher_probs: np.ndarray | None = None
-    teacher_known: np.ndarray | None = None
 
 
 @dataclass
@@ -143,9 +142,8 @@ class PPO:
             idx = prev_open.nonzero().squeeze(-1).numpy()
             answers = teacher.batch(state.obs[idx])
             buf.next_llm_probs[buf.size - 1][prev_open] = torch.from_numpy(answers)
-            state.teacher_probs = np.zeros((cfg.num_envs, answers.shape[1]), np.float32)
+            state.teacher_probs = np.full((cfg.num_envs, answers.shape[1]), np.nan, np.float32)
             state.teacher_probs[idx] = answers
-            state.teacher_known = prev_open.numpy().copy()
         stats.steps = buf.size * cfg.num_envs
         with torch.no_grad():
             last_values = self.net.value(torch.from_numpy(state.obs))
@@ -155,13 +153,12 @@ class PPO:
     @staticmethod
     def _ask_teacher(teacher: Any, state: RolloutState) -> np.ndarray:
         """π_LLM of the current observations, reusing what the previous rollout's end asked."""
-        known = state.teacher_known
-        if known is None or not known.any():
+        probs, state.teacher_probs = state.teacher_probs, None
+        if probs is None:
             return teacher.batch(state.obs)
-        probs = state.teacher_probs.copy()
-        if not known.all():
-            probs[~known] = teacher.batch(state.obs[~known])
-        state.teacher_probs = state.teacher_known = None
+        unknown = np.isnan(probs[:, 0])
+        if unknown.any():
+            probs[unknown] = teacher.batch(state.obs[unknown])
         return probs
 
     # --- learning -------------------------------------------------------------------
