@@ -150,8 +150,9 @@ def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
     def test_line(test: dict[str, Any]) -> str:
         ok = test.get("avg_steps_success")
         on_ok = f" ({ok:.1f} on successes)" if ok == ok and ok is not None else ""
+        unlocked = [f"{name} {test[name]:.0%}" for name in get_task(cfg.env).outcomes if name in test]
         return (f"success {test['success_rate']:.2f} ± {test['success_se']:.2f}, avg steps {test['avg_steps']:.1f}{on_ok}, "
-                f"avg return {test['avg_return']:.3f}")
+                f"avg return {test['avg_return']:.3f}" + (f"; unlocked: {', '.join(unlocked)}" if unlocked else ""))
 
     final, best = result["final_test"], result["best_test"]
     minutes = result["train_time_s"] / 60
@@ -177,7 +178,7 @@ def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
     return lines
 
 
-def _print_eval(title: str, stats: dict[str, Any], as_json: bool) -> None:
+def _print_eval(title: str, stats: dict[str, Any], as_json: bool, outcomes: tuple[str, ...] = ()) -> None:
     if as_json:
         typer.echo(json.dumps(stats, sort_keys=True))
         return
@@ -188,6 +189,8 @@ def _print_eval(title: str, stats: dict[str, Any], as_json: bool) -> None:
                   f"{stats['avg_steps']:.1f} ± {stats['std_steps']:.1f}", f"{stats['avg_steps_success']:.1f}",
                   f"{stats['avg_return']:.3f} ± {stats['std_return']:.3f}")
     out.print(table)
+    if outcomes:  # e.g. Crafter's achievements: share of the episodes that unlocked each
+        out.print("  unlocked in: " + ", ".join(f"{name} {stats[name]:.0%}" for name in outcomes), soft_wrap=True)
 
 
 @app.command("eval")
@@ -220,7 +223,7 @@ def eval_(
     except Exception as exc:
         raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
                         "it was not written by 'ihac train'") from None
-    task = get_task(cfg.env)
+    task = get_task(cfg.env).configured(cfg.reward)
     probe = task.make_env()
     net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
                       critic=cfg.switches.critic)
@@ -232,7 +235,7 @@ def eval_(
     seeds = final_seeds(cfg.eval_seed, episodes) if seed is None else [seed + k for k in range(episodes)]
     stats = evaluate_policy(task, net, seeds, deterministic, sample_seed=cfg.seed)
     _print_eval(f"{cfg.env} {cfg.method} seed {cfg.seed} ({checkpoint} checkpoint, iteration "
-                f"{state.get('iteration', '?')})", {"episodes": episodes, **stats}, as_json)
+                f"{state.get('iteration', '?')})", {"episodes": episodes, **stats}, as_json, task.outcomes)
 
 
 @app.command()
@@ -248,7 +251,8 @@ def expert(
 
     task = get_task(env)
     stats = run_episodes(task, expert_chooser(task), episodes, seed)
-    _print_eval(f"{task.name}: expert options through the ActionNet", {"episodes": episodes, **stats}, as_json)
+    _print_eval(f"{task.name}: expert options through the ActionNet", {"episodes": episodes, **stats}, as_json,
+                task.outcomes)
 
 
 @app.command()

@@ -61,7 +61,8 @@ class TrainConfig:
     seed: int = 0  # seeds torch, the minibatch shuffler and env i with seed + i
     iterations: int = 200  # PPO iterations (rollout + update)
     num_envs: int = 8  # parallel envs in the gymnasium vector env
-    trajectories_per_iteration: int = 10  # an iteration collects until this many episodes end
+    trajectories_per_iteration: int = 10  # an iteration collects until this many episodes end ...
+    steps_per_iteration: int = 0  # ... or, if > 0, exactly this many steps per env (Crafter: 512)
     epochs: int = 3  # passes over the rollout per iteration
     minibatch_size: int = 128
     learning_rate: float = 1e-3
@@ -75,7 +76,8 @@ class TrainConfig:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
-    encoder: str = "ego"  # memory-map input to the MLPs: ego (agent-centred) | flat (algos/networks.py)
+    encoder: str = "ego"  # input to the MLPs: ego (agent-centred) | flat memory map; a family's own (algos/networks.py)
+    reward: str = ""  # the env's reward: "" = the task's default; another the task offers (Crafter: upstream)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
     eval_episodes: int = 5  # held-out layouts per evaluation, drawn afresh each time (evaluate.py)
     final_eval_episodes: int = 200  # the fixed final test set, played by the last and the best checkpoint
@@ -174,8 +176,14 @@ class TrainConfig:
             raise UserError(f"teacher_noise_kind must be uniform or systematic, got {self.teacher_noise_kind!r}")
         if self.llm_mode not in ("", "score", "sample", "choice"):
             raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
-        if self.encoder not in ENCODERS:
-            raise UserError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
+        task = get_task(self.env)
+        if self.encoder not in ENCODERS or self.encoder not in task.encoders:
+            raise UserError(f"encoder {self.encoder!r} does not fit {task.name}'s observations; "
+                            f"valid: {', '.join(task.encoders)}")
+        if self.reward and self.reward not in task.rewards:
+            raise UserError(f"reward {self.reward!r} is not offered by {task.name}; valid: {', '.join(task.rewards)}")
+        if self.steps_per_iteration < 0:
+            raise UserError(f"steps_per_iteration must be >= 0 (0: count trajectories), got {self.steps_per_iteration}")
         positive = ("iterations", "num_envs", "trajectories_per_iteration", "epochs", "minibatch_size",
                     "hidden", "eval_every", "eval_episodes", "final_eval_episodes", "checkpoint_every", "torch_threads")
         for name in positive:
@@ -213,7 +221,7 @@ class TrainConfig:
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
-                "teacher_noise_kind")
+                "teacher_noise_kind", "steps_per_iteration", "reward")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:
@@ -242,6 +250,8 @@ _PAPER_FIELDS = {
     ("il", "sampling_discount"): "lambda_decay",
     ("il", "sampling_update_interval"): "lambda_interval",
     ("il", "pretraining_fraction"): "pretrain_fraction",
+    ("il", "steps_per_iteration"): "steps_per_iteration",
+    ("il", "parallel_envs"): "num_envs",
 }
 
 

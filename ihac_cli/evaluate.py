@@ -39,12 +39,16 @@ def periodic_seeds(eval_seed: int, run_seed: int, iteration: int, episodes: int)
     return [eval_seed + FINAL_RANGE + int(k) for k in picks]
 
 
-def summarize(lengths: Sequence[int], returns: Sequence[float], successes: Sequence[bool]) -> dict[str, float]:
+def summarize(lengths: Sequence[int], returns: Sequence[float], successes: Sequence[bool],
+              outcomes: Sequence[dict[str, bool]] = (), names: Sequence[str] = ()) -> dict[str, float]:
     """Mean/std of episode length (failures count at their full length) and return, the
-    success rate with its standard error, and the mean length of the successful episodes."""
+    success rate with its standard error, the mean length of the successful episodes, and the
+    rate of each of the task's per-episode ``outcomes`` (``names``, e.g. Crafter's achievements)."""
     n = len(lengths)
     ok = [steps for steps, s in zip(lengths, successes) if s]
     rate = float(np.mean(successes))
+    rates = {name: float(np.mean([bool(o.get(name, False)) for o in outcomes])) if outcomes else math.nan
+             for name in names}
     return {
         "avg_steps": float(np.mean(lengths)),
         "std_steps": float(np.std(lengths)),
@@ -53,6 +57,7 @@ def summarize(lengths: Sequence[int], returns: Sequence[float], successes: Seque
         "std_return": float(np.std(returns)),
         "success_rate": rate,
         "success_se": math.sqrt(rate * (1 - rate) / n) if n else math.nan,
+        **rates,
     }
 
 
@@ -62,7 +67,7 @@ def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int 
     per-observation chooser (the expert, a teacher)."""
     seeds = list(seeds) if seeds is not None else [seed + k for k in range(episodes)]
     env = task.make_env()
-    lengths, returns, successes = [], [], []
+    lengths, returns, successes, outcomes = [], [], [], []
     try:
         for s in seeds:
             obs, _ = env.reset(seed=s)
@@ -75,9 +80,10 @@ def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int 
             lengths.append(steps)
             returns.append(total)
             successes.append(task.is_success(info))
+            outcomes.append(info.get("outcomes", {}))
     finally:
         env.close()
-    return summarize(lengths, returns, successes)
+    return summarize(lengths, returns, successes, outcomes, task.outcomes)
 
 
 @torch.no_grad()
@@ -90,6 +96,7 @@ def evaluate_policy(task: Task, net: torch.nn.Module, seeds: Sequence[int], dete
     seeds = list(seeds)
     envs = [task.make_env() for _ in range(min(batch, len(seeds)))]
     lengths, returns, successes = [0] * len(seeds), [0.0] * len(seeds), [False] * len(seeds)
+    outcomes: list[dict[str, bool]] = [{} for _ in seeds]
     try:
         slots: list[tuple[int, np.ndarray] | None] = [None] * len(envs)  # (episode index, obs)
         queue = iter(range(len(seeds)))
@@ -114,13 +121,14 @@ def evaluate_policy(task: Task, net: torch.nn.Module, seeds: Sequence[int], dete
                 returns[k] += float(reward)
                 if terminated or truncated:
                     successes[k] = task.is_success(info)
+                    outcomes[k] = info.get("outcomes", {})
                     start(j)
                 else:
                     slots[j] = (k, obs)
     finally:
         for env in envs:
             env.close()
-    return summarize(lengths, returns, successes)
+    return summarize(lengths, returns, successes, outcomes, task.outcomes)
 
 
 def expert_chooser(task: Task) -> Callable[[np.ndarray], int]:

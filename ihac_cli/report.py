@@ -201,7 +201,7 @@ def _metric_row(g: pd.DataFrame, columns: tuple[ReportColumn, ...]) -> dict[str,
     row = {"seeds": str(len(g))}
     for col in columns:
         name = f"final_{col.eval_field}"
-        row[col.name] = _ms(g[name].dropna() if name in g else [], col.digits)
+        row[col.name] = _ms(g[name].dropna() * col.scale if name in g else [], col.digits)
     if g["has_final_test"].all():
         # The final test's size and the mean standard error of the per-run success rates.
         sizes = g["final_test_episodes"].unique()

@@ -105,7 +105,8 @@ def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run (or continue) training in ``run_dir``; returns the contents of result.json."""
-    task = get_task(cfg.env)
+    task = get_task(cfg.env).configured(cfg.reward)
+    eval_columns = [*EVAL_COLUMNS, *task.outcomes]
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(run_dir)
     probe = task.make_env()
@@ -144,7 +145,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     def save() -> None:
         # CSVs first, then the checkpoint: on resume, rows beyond it are simply dropped.
         rundir.atomic_write_csv(run_dir / rundir.METRICS, metrics, METRIC_COLUMNS)
-        rundir.atomic_write_csv(run_dir / rundir.EVAL, evals, EVAL_COLUMNS)
+        rundir.atomic_write_csv(run_dir / rundir.EVAL, evals, eval_columns)
         rundir.atomic_torch_save(run_dir / rundir.LATEST_WEIGHTS, {"net": algo.net.state_dict(),
                                                                    "iteration": prog.iteration})
         rundir.atomic_torch_save(ckpt_path, {

@@ -22,6 +22,10 @@ ARGS = ["train", "--env", "SDK", "--seed", "3", "--num-envs", "2", "--quiet",
 IHAC_REMEDIES = ["--method", "ihac", "--llm", "oracle", "--set", "pretrain_fraction=0.2", "--set", "critic_warmup=3",
                  "--set", "critic_refit_epochs=2", "--set", "anchor_kl_coef=0.5", "--set", "anchor_kl_iterations=20"]
 
+# Crafter: pickled envs mid-episode, fixed-length rollouts, IHAC with the oracle.
+CRAFTER = ["--env", "MSP", "--method", "ihac", "--llm", "oracle", "--set", "steps_per_iteration=16",
+           "--set", "pretrain_fraction=0.2"]
+
 
 def _rows(path):
     with path.open() as fh:
@@ -47,7 +51,7 @@ def test_same_seed_and_config_give_identical_metrics(tmp_path):
     assert _rows(tmp_path / "c" / "metrics.csv") != _rows(a / "metrics.csv")
 
 
-@pytest.mark.parametrize("extra", [[], IHAC_REMEDIES], ids=["ppo", "ihac-remedies"])
+@pytest.mark.parametrize("extra", [[], IHAC_REMEDIES, CRAFTER], ids=["ppo", "ihac-remedies", "crafter"])
 def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     iterations = "40"
     proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, *extra, "--iterations", iterations,

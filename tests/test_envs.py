@@ -9,7 +9,7 @@ from minigrid.core.world_object import Box, Door, Key
 
 from ihac_cli.envs import all_tasks, get_task
 
-TASKS = all_tasks()
+TASKS = [t for t in all_tasks() if t.family == "minigrid"]  # Crafter: test_crafter.py
 
 
 def _objects(env, kind):

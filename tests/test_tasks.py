@@ -9,7 +9,9 @@ from ihac_cli.errors import UserError
 
 
 def test_the_four_minigrid_tasks_are_registered():
-    assert task_names()[:4] == ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"]
+    minigrid = [t.name for t in all_tasks() if t.family == "minigrid"]
+    assert minigrid == ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"]
+    assert set(minigrid) <= set(task_names())
 
 
 @pytest.mark.parametrize("alias,name", [
@@ -35,11 +37,14 @@ def test_every_task_provides_the_contract(task):
     env = task.make_env()
     obs, _ = env.reset(seed=3)
     assert env.observation_space.contains(obs)
-    assert env.action_space.n == task.n_actions == 6
+    assert env.action_space.n == task.n_actions
     text = task.trans(obs)
-    assert text.startswith("Agent sees ") and ", holds " in text and text.endswith(".")
+    assert text.startswith("Agent sees ") and text.endswith(".")
     offered = task.options(obs)
-    assert offered[0] == Option("explore", None, "explore")
+    assert "explore" in [o.label for o in offered]
+    assert [o.label for o in offered] == task.text_options(text)
+    if task.family == "minigrid":
+        assert task.n_actions == 6 and ", holds " in text and offered[0] == Option("explore", None, "explore")
     assert len({o.label for o in offered}) == len(offered)
     for option in offered:
         dist = task.action_net(option, obs)

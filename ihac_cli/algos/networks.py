@@ -1,7 +1,12 @@
-"""The paper's MiniGrid networks: separate 2-layer MLP actor and critic (64 hidden, ReLU)
-over an input embedding of the memory map.
+"""The actor-critic: separate 2-layer MLP actor and critic (the paper's MiniGrid network:
+64 hidden, ReLU) over the features of an *encoder*.
 
-Encoders (``TrainConfig.encoder``), both parameter-free functions of the full memory map:
+An encoder turns a batch of uint8 observations into a compact uint8 encoding (what the
+rollout buffer stores, so updates do not redo it every epoch) and that encoding into float
+features. Encoders are named (``TrainConfig.encoder``); a family registers its own with
+:func:`register_encoder` and lists the ones its observations fit in ``Task.encoders``.
+
+The memory-map encoders of the MiniGrid family, both parameter-free:
 
 - ``ego`` (default): the map re-centred on the agent and turned to its heading
   ((2W-1) x (2H-1) cells, nothing dropped), ids / 10. "Key just ahead" is then the same
@@ -14,6 +19,7 @@ Encoders (``TrainConfig.encoder``), both parameter-free functions of the full me
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -22,7 +28,45 @@ from torch import nn
 
 AGENT = 10
 OBS_SCALE = 1.0 / 10.0  # memory-map ids are small integers (agent = 10)
-ENCODERS = ("ego", "flat")
+ENCODERS: dict[str, Callable[[tuple[int, ...]], Encoder]] = {}
+
+
+class Encoder:
+    """uint8 observations -> uint8 encodings (``encode``, stored in the buffer) -> float
+    features (``features``, ``n_features`` of them per observation)."""
+
+    encoded_shape: tuple[int, ...]
+    n_features: int
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError
+
+    def features(self, enc: torch.Tensor) -> torch.Tensor:
+        return enc.reshape(enc.shape[0], -1).float() * OBS_SCALE
+
+
+def register_encoder(name: str, factory: Callable[[tuple[int, ...]], Encoder]) -> None:
+    """Make ``factory(obs_shape)`` available as ``--set encoder=name``."""
+    ENCODERS[name] = factory
+
+
+class EgoEncoder(Encoder):
+    def __init__(self, obs_shape: tuple[int, ...]):
+        w, h, c = obs_shape
+        self.encoded_shape = (2 * w - 1, 2 * h - 1, c)
+        self.n_features = int(np.prod(self.encoded_shape))
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return egocentric(obs)
+
+
+class FlatEncoder(Encoder):
+    def __init__(self, obs_shape: tuple[int, ...]):
+        self.encoded_shape = tuple(obs_shape)
+        self.n_features = int(np.prod(obs_shape))
+
+    def encode(self, obs: torch.Tensor) -> torch.Tensor:
+        return obs
 DIR_VEC = ((1, 0), (0, 1), (-1, 0), (0, -1))  # MiniGrid: east, south, west, north
 
 
@@ -80,21 +124,22 @@ class ActorCritic(nn.Module):
         if encoder not in ENCODERS:
             raise ValueError(f"unknown encoder {encoder!r}")
         self.encoder, self.critic_kind = encoder, critic
-        w, h, c = obs_shape
-        inputs = ((2 * w - 1) * (2 * h - 1) if encoder == "ego" else w * h) * c
+        self.enc = ENCODERS[encoder](tuple(obs_shape))
+        if isinstance(self.enc, nn.Module):  # an encoder with parameters trains with the heads
+            self.add_module("body", self.enc)
+        inputs = self.enc.n_features
         self.actor = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, n_actions, 0.01))
         # critic "q": Q(s, ·) over the actions (IHAC's eq. 1); PPO then uses V = Σ_a π(a|s) Q(s, a).
         self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(),
                                     _layer(hidden, n_actions if critic == "q" else 1, 1.0))
 
     def encoded_shape(self, obs_shape: tuple[int, ...]) -> tuple[int, ...]:
-        w, h, c = obs_shape
-        return (2 * w - 1, 2 * h - 1, c) if self.encoder == "ego" else tuple(obs_shape)
+        return tuple(self.enc.encoded_shape)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
-        """uint8 memory maps -> uint8 network input (the rollout buffer stores this, so
-        updates do not redo the egocentric transform every epoch)."""
-        return egocentric(obs) if self.encoder == "ego" else obs
+        """uint8 observations -> uint8 network input (the rollout buffer stores this, so
+        updates do not redo the encoding every epoch)."""
+        return self.enc.encode(obs)
 
     def forward_encoded(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(action logits, V(s))."""
@@ -103,7 +148,7 @@ class ActorCritic(nn.Module):
 
     def forward_q(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(action logits, raw critic output: Q(s, ·) for a q critic, V(s) otherwise)."""
-        x = enc.reshape(enc.shape[0], -1).float() * OBS_SCALE
+        x = self.enc.features(enc)
         return self.actor(x), self.critic(x)
 
     def _value(self, logits: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
@@ -113,10 +158,14 @@ class ActorCritic(nn.Module):
         return out.squeeze(-1)
 
     def features(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.encode(obs).reshape(obs.shape[0], -1).float() * OBS_SCALE
+        return self.enc.features(self.encode(obs))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.forward_encoded(self.encode(obs))
 
     def value(self, obs: torch.Tensor) -> torch.Tensor:
         return self.forward(obs)[1]
+
+
+register_encoder("ego", EgoEncoder)
+register_encoder("flat", FlatEncoder)

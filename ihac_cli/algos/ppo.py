@@ -2,8 +2,9 @@
 surrogate and value losses, entropy bonus, gradient clipping, all visible top to bottom.
 
 An iteration collects steps from the vector env until ``trajectories_per_iteration``
-episodes have ended (the paper counts iterations in trajectories), then runs
-``epochs`` passes of minibatch updates over what it collected.
+episodes have ended (the paper counts MiniGrid iterations in trajectories), or exactly
+``steps_per_iteration`` steps per env when that is set (Crafter: 8 envs x 512 steps), then
+runs ``epochs`` passes of minibatch updates over what it collected.
 """
 
 from __future__ import annotations
@@ -75,7 +76,7 @@ class PPO:
         self.anchor: ActorCritic | None = None  # π_phase-I for the opt-in anchor KL (freeze_anchor)
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
-        capacity = math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
+        capacity = cfg.steps_per_iteration or math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
         self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(obs_shape), n_actions,
                                     with_next=cfg.switches.il != "off")
 
@@ -98,7 +99,8 @@ class PPO:
         stats = EpisodeStats()
         with_next = buf.with_next and teacher is not None
         prev_open = None  # envs whose step t-1 continued into this step's obs
-        while len(stats.returns) < cfg.trajectories_per_iteration:
+        while (buf.size < cfg.steps_per_iteration if cfg.steps_per_iteration
+               else len(stats.returns) < cfg.trajectories_per_iteration):
             llm = torch.from_numpy(self._ask_teacher(teacher, state)) if teacher is not None else None
             if with_next and prev_open is not None:
                 buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]

@@ -8,7 +8,7 @@ adding one folder.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import gymnasium as gym
@@ -38,6 +38,8 @@ class ReportColumn:
     eval_field: str
     paper_metric: str = ""
     digits: int = 2
+    #: Multiplies our figures before they are shown (100: a rate as percent, as the paper's).
+    scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -82,10 +84,25 @@ class Task:
     description: str = ""
     #: Extra per-task overrides on top of the family's preset from the paper's tables.
     preset_overrides: dict[str, Any] = field(default_factory=dict)
+    #: The network encoders (``TrainConfig.encoder``) that fit this task's observations.
+    encoders: tuple[str, ...] = ("ego", "flat")
+    #: Per-episode outcomes beyond success (e.g. Crafter's achievements): the env's final
+    #: ``info["outcomes"]`` maps each name to a bool; evaluations record the rate of each.
+    outcomes: tuple[str, ...] = ()
+    #: The rewards the env offers (``TrainConfig.reward``); the first is the default, and
+    #: ``make_env(reward=name)`` selects another.
+    rewards: tuple[str, ...] = ("task",)
 
     @property
     def n_actions(self) -> int:
         return len(self.action_names)
+
+    def configured(self, reward: str = "") -> Task:
+        """This task with its env built for a run's settings (the reward it trains on)."""
+        if not reward or reward == self.rewards[0]:
+            return self
+        make = self.make_env
+        return replace(self, make_env=lambda **kw: make(reward=reward, **kw))
 
     @staticmethod
     def is_success(info: dict[str, Any]) -> bool:

@@ -1,0 +1,53 @@
+"""Crafter family: MakeStonePickaxe and MakeWoodPickaxe (paper §4.4, appendix B.4; DESIGN §5)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from ..base import ReportColumn, ReportTable, Task
+from . import network, skills  # noqa: F401  (network registers the crafter-local encoder)
+from .world import TASK_ACHIEVEMENTS
+
+FAMILY = "crafter"
+FAMILY_DEFAULT = "MakeStonePickaxe"
+#: The paper's Crafter table (Figure 6): % of evaluation episodes that unlocked each achievement.
+REPORT_TABLE = ReportTable("crafter", (
+    *(ReportColumn(f"{name}_%", name, name, 1, scale=100) for name in TASK_ACHIEVEMENTS),
+    ReportColumn("avg_step", "avg_steps", "avg_steps", 1),
+    ReportColumn("avg_success_rate", "success_rate", "success_rate"),
+))
+MAX_STEPS = 512  # Table 7 (upstream's default is 10,000)
+
+#: Table 6/7 and Moon et al. 2023 (configs/ppo_ad.yaml) beyond what paper-hparams.csv maps:
+#: γ 0.95, GAE λ 0.65, 8 minibatches of the 8 x 512 steps; the CPU-sized symbolic network.
+PRESET = {"gamma": 0.95, "gae_lambda": 0.65, "minibatch_size": 512, "encoder": "crafter-local", "hidden": 256}
+
+_SPECS = [
+    # name, aliases, goal, its achievements, description
+    ("MakeStonePickaxe", ("MSP",), "make_stone_pickaxe", TASK_ACHIEVEMENTS,
+     "collect wood, place a table, make a wood pickaxe, collect stone, make a stone pickaxe"),
+    ("MakeWoodPickaxe", ("MWP",), "make_wood_pickaxe", TASK_ACHIEVEMENTS[:3],
+     "collect wood, place a table, make a wood pickaxe"),
+]
+
+
+def _make(env_id: str):
+    def make_env(**kwargs) -> gym.Env:
+        return gym.make(env_id, **kwargs)
+
+    return make_env
+
+
+TASKS: list[Task] = []
+for _name, _aliases, _goal, _achievements, _desc in _SPECS:
+    _id = f"ihac/{_name}-v0"
+    if _id not in gym.registry:
+        # CrafterEnv counts steps itself (upstream's length); no TimeLimit on top.
+        gym.register(_id, entry_point="ihac_cli.envs.crafter.world:CrafterEnv", disable_env_checker=True,
+                     kwargs={"max_steps": MAX_STEPS, "goal": _goal, "task_achievements": _achievements})
+    TASKS.append(Task(
+        name=_name, family=FAMILY, env_id=_id, make_env=_make(_id), trans=skills.trans, options=skills.options,
+        action_net=skills.action_net, expert=skills.expert, text_options=skills.text_options,
+        action_names=skills.ACTIONS, max_steps=MAX_STEPS, aliases=_aliases, description=_desc,
+        preset_overrides=PRESET, encoders=("crafter-local",), outcomes=_achievements, rewards=("task", "upstream"),
+    ))

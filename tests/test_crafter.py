@@ -1,0 +1,262 @@
+"""The Crafter family: the env wrapper (gymnasium API, seeding, upstream's worlds, determinism
+across processes), Trans, the options, the ActionNet, the expert and the encoder."""
+
+import hashlib
+import json
+import os
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from gymnasium.utils.env_checker import check_env
+
+from ihac_cli.algos.networks import ActorCritic
+from ihac_cli.config import resolve_config
+from ihac_cli.envs import get_task
+from ihac_cli.envs.crafter import skills
+from ihac_cli.envs.crafter.layout import LAYOUT, OBJECT_IDS, decode
+from ihac_cli.errors import UserError
+from ihac_cli.evaluate import expert_chooser, run_episodes
+
+MSP = get_task("MakeStonePickaxe")
+
+
+def _expert_step(obs):
+    return int(np.argmax(MSP.action_net(MSP.expert(obs), obs)))
+
+
+@pytest.mark.parametrize("name", ["MakeStonePickaxe", "MakeWoodPickaxe"])
+def test_passes_gymnasium_env_checker(name):
+    env = get_task(name).make_env()
+    check_env(env.unwrapped, skip_render_check=True)
+    assert env.unwrapped.max_steps == 512 and env.action_space.n == 17
+
+
+def test_names_and_family_alias():
+    assert get_task("crafter").name == get_task("msp").name == "MakeStonePickaxe"
+    assert get_task("MWP").name == "MakeWoodPickaxe"
+
+
+def test_seeded_resets_give_the_same_world_and_episode():
+    env = MSP.make_env()
+    actions = np.random.default_rng(0).integers(0, 17, 80)
+    runs = []
+    for _ in range(2):
+        obs, _ = env.reset(seed=5)
+        trail = [obs]
+        for a in actions:
+            obs, *_ = env.step(int(a))
+            trail.append(obs)
+        runs.append(np.stack(trail))
+    assert np.array_equal(runs[0], runs[1])
+    worlds = {env.unwrapped._env._world._mat_map.tobytes() for s in range(6) if env.reset(seed=s)}
+    assert len(worlds) == 6
+
+
+_UPSTREAM = """
+import hashlib, json, sys
+import crafter, opensimplex.internals as oi
+maps = {}
+for s in json.loads(sys.argv[1]):
+    env = crafter.Env(seed=s)
+    env.reset()
+    maps[s] = hashlib.sha256(env._sem_view().tobytes()).hexdigest()
+print(json.dumps({"jit": type(oi._noise3).__name__, "maps": maps}))
+"""
+
+
+def _upstream_maps(seeds, jit):
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "0" if jit else "1"}
+    out = subprocess.run([sys.executable, "-c", _UPSTREAM, json.dumps(seeds)], capture_output=True, text=True,
+                         env=env, check=True)
+    return json.loads(out.stdout)
+
+
+def _our_maps(seeds):
+    env = MSP.make_env()
+    maps = {}
+    for s in seeds:
+        env.reset(seed=s)
+        maps[str(s)] = hashlib.sha256(env.unwrapped._env._sem_view().tobytes()).hexdigest()
+    return maps
+
+
+def _check_worlds_equal_plain_upstream(seeds):
+    plain = _upstream_maps(seeds, jit=False)
+    assert plain["jit"] == "function"  # numba switched off: upstream's pure-Python noise
+    import opensimplex.internals as oi
+
+    assert type(oi._noise3).__name__ == "CPUDispatcher"  # ours runs on numba-compiled noise
+    assert _our_maps(seeds) == plain["maps"]
+
+
+def test_worlds_equal_plain_upstream_for_the_same_seed():
+    _check_worlds_equal_plain_upstream([0, 1, 2])
+
+
+@pytest.mark.slow
+def test_worlds_equal_plain_upstream_for_twenty_seeds():
+    _check_worlds_equal_plain_upstream(list(range(20)))
+
+
+_TRAJECTORY = """
+import hashlib, sys
+import numpy as np
+from ihac_cli.envs import get_task
+task = get_task("MakeStonePickaxe")
+env = task.make_env()
+digest = hashlib.sha256()
+for seed in (0, 1):
+    obs, _ = env.reset(seed=seed)
+    rng = np.random.default_rng(42)
+    for t in range(400):  # random and expert steps: creatures are balanced every 10 steps
+        action = int(rng.integers(0, 17)) if t % 3 else int(np.argmax(task.action_net(task.expert(obs), obs)))
+        obs, reward, term, trunc, info = env.step(action)
+        digest.update(obs.tobytes() + str((reward, term, trunc, sorted(info["achievements"]))).encode())
+        if term or trunc:
+            obs, _ = env.reset()
+print(digest.hexdigest())
+"""
+
+
+def test_same_seed_and_actions_give_the_same_trajectory_in_fresh_processes():
+    # Upstream diverges here (danijar/crafter #31: creatures balanced in id() order).
+    digests = set()
+    for hash_seed in ("0", "12345", "random"):
+        env = {**os.environ, "PYTHONHASHSEED": hash_seed}
+        out = subprocess.run([sys.executable, "-c", _TRAJECTORY], capture_output=True, text=True, env=env, check=True)
+        digests.add(out.stdout.strip())
+    assert len(digests) == 1
+
+
+def test_a_pickled_env_continues_exactly_like_the_original():
+    env = MSP.make_env()
+    obs, _ = env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    for _ in range(37):
+        obs, *_ = env.step(int(rng.integers(0, 17)))
+    clone = pickle.loads(pickle.dumps(env))
+    for _ in range(150):
+        a = int(rng.integers(0, 17))
+        left, right = env.step(a), clone.step(a)
+        assert np.array_equal(left[0], right[0]) and left[1:4] == right[1:4]
+        if left[2] or left[3]:
+            break
+
+
+def test_rendering_no_longer_changes_the_dynamics():
+    # Upstream's night noise drew from the world RNG; an extra render() changed the world.
+    trails = []
+    for extra_render in (False, True):
+        env = MSP.make_env()
+        obs, _ = env.reset(seed=2)
+        trail = []
+        for t in range(260):  # night falls around step 180
+            if extra_render:
+                env.unwrapped._env.render()
+            obs, r, term, trunc, _ = env.step(t % 17)
+            trail.append(obs)
+            if term or trunc:
+                break
+        trails.append(np.stack(trail))
+    assert np.array_equal(trails[0], trails[1])
+
+
+def test_task_reward_counts_the_five_achievements_and_upstream_reward_is_a_switch():
+    rewards = {}
+    for kind in ("task", "upstream"):
+        env = MSP.configured(kind).make_env()
+        obs, _ = env.reset(seed=0)
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, info = env.step(_expert_step(obs))
+            total += r
+            done = term or trunc
+        assert info["success"] and all(info["outcomes"].values())
+        rewards[kind] = total
+    assert rewards["task"] == 5.0
+    assert rewards["upstream"] != rewards["task"]  # health changes and other achievements count there
+    with pytest.raises(UserError, match="reward 'dense' is not offered"):
+        resolve_config(env="MSP", reward="dense")
+    with pytest.raises(UserError, match="does not fit MakeStonePickaxe"):
+        resolve_config(env="MSP", encoder="ego")
+
+
+def test_trans_names_what_was_seen_held_and_needed():
+    env = MSP.make_env()
+    obs, _ = env.reset(seed=0)
+    # Hand-checked against upstream's semantic view of seed 0: grass everywhere, a tree at
+    # the top left and the bottom right of the 9x7 view, a cow at the right edge.
+    assert MSP.trans(obs) == "Agent sees grass tree cow. You have nothing."
+    assert [o.label for o in MSP.options(obs)] == ["eat cow", "chop tree", "explore"]
+    assert MSP.expert(obs).label == "chop tree"
+    texts = []
+    while "1 wood pickaxe" not in MSP.trans(obs):
+        obs, *_ = env.step(_expert_step(obs))
+        texts.append(MSP.trans(obs))
+    assert "Agent sees grass tree cow. You have 1 wood." in texts
+    assert texts[-1] == "Agent sees grass sand tree water table. You have 1 wood, 1 wood pickaxe."
+
+
+def test_status_sentence_and_sleep_follow_the_thresholds():
+    env = MSP.make_env()
+    obs, _ = env.reset(seed=0)
+    sym = obs.copy()
+    inventory = LAYOUT.inventory(sym)
+    names = list(decode(obs).inventory)
+    inventory[names.index("drink")] = 3
+    inventory[names.index("energy")] = 2
+    text = MSP.trans(sym)
+    assert text.endswith("You are thirsty and sleepy now.")
+    assert "sleep" in [o.label for o in MSP.options(sym)] and "sleep" in MSP.text_options(text)
+    assert "sleep" not in [o.label for o in MSP.options(obs)]
+
+
+def test_action_net_faces_the_target_before_using_it():
+    env = MSP.make_env()
+    obs, _ = env.reset(seed=0)
+    chop = next(o for o in MSP.options(obs) if o.label == "chop tree")
+    for _ in range(30):
+        state = decode(obs)
+        dist = MSP.action_net(chop, obs)
+        assert dist.shape == (17,) and np.isclose(dist.sum(), 1)
+        action = int(np.argmax(dist))
+        if action == skills.A["do"]:
+            assert state.materials[state.target] == 6  # tree
+            break
+        obs, *_ = env.step(action)
+    else:
+        pytest.fail("the ActionNet never reached the tree")
+
+
+def test_expert_makes_a_stone_pickaxe_in_90_percent_of_100_seeded_episodes():
+    stats = run_episodes(MSP, expert_chooser(MSP), episodes=100, seed=0)
+    assert stats["success_rate"] >= 0.9
+    assert stats["make_stone_pickaxe"] == stats["success_rate"]
+    assert stats["collect_wood"] >= stats["place_table"] >= stats["make_wood_pickaxe"] >= stats["collect_stone"]
+
+
+def test_encoder_sees_the_cells_around_the_player():
+    env = MSP.make_env()
+    obs, _ = env.reset(seed=0)
+    net = ActorCritic(obs.shape, 17, 32, "crafter-local")
+    enc = net.encode(torch.from_numpy(obs[None]))
+    assert enc.dtype == torch.uint8 and enc.shape == (1, 15 * 15 + 16 + 3)
+    crop = enc[0, :225].reshape(15, 15)
+    state = decode(obs)
+    cow = np.argwhere(state.creatures == OBJECT_IDS["cow"])[0]
+    assert crop[7 + cow[0] - state.pos[0], 7 + cow[1] - state.pos[1]] == OBJECT_IDS["cow"]
+    logits, value = net(torch.from_numpy(np.stack([obs, obs])))
+    assert logits.shape == (2, 17) and value.shape == (2,)
+
+
+def test_preset_follows_tables_6_and_7():
+    cfg = resolve_config(env="crafter", method="ihac")
+    assert (cfg.num_envs, cfg.steps_per_iteration, cfg.minibatch_size, cfg.epochs) == (8, 512, 512, 3)
+    assert (cfg.gamma, cfg.gae_lambda, cfg.learning_rate, cfg.entropy_coef) == (0.95, 0.65, 3e-4, 0.01)
+    assert (cfg.pretrain_fraction, cfg.lambda_decay, cfg.lambda_interval, cfg.alpha, cfg.kl_target_coef) == (
+        0.2, 0.95, 10, 0.25, 0.5)
+    assert cfg.eval_every == 5 and cfg.encoder == "crafter-local"
