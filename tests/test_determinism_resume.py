@@ -26,6 +26,9 @@ IHAC_REMEDIES = ["--method", "ihac", "--llm", "oracle", "--set", "pretrain_fract
 CRAFTER = ["--env", "MSP", "--method", "ihac", "--llm", "oracle", "--set", "steps_per_iteration=16",
            "--set", "pretrain_fraction=0.2"]
 
+# NetHack: NLE envs cannot be pickled; the checkpoint replays each game from its seeds.
+NETHACK = ["--env", "Monster", "--method", "ihac", "--llm", "oracle", "--set", "pretrain_fraction=0.2"]
+
 
 def _rows(path):
     with path.open() as fh:
@@ -51,7 +54,7 @@ def test_same_seed_and_config_give_identical_metrics(tmp_path):
     assert _rows(tmp_path / "c" / "metrics.csv") != _rows(a / "metrics.csv")
 
 
-@pytest.mark.parametrize("extra", [[], IHAC_REMEDIES, CRAFTER], ids=["ppo", "ihac-remedies", "crafter"])
+@pytest.mark.parametrize("extra", [[], IHAC_REMEDIES, CRAFTER, NETHACK], ids=["ppo", "ihac-remedies", "crafter", "nethack"])
 def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     iterations = "40"
     proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, *extra, "--iterations", iterations,

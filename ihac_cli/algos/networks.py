@@ -124,9 +124,8 @@ class ActorCritic(nn.Module):
         if encoder not in ENCODERS:
             raise ValueError(f"unknown encoder {encoder!r}")
         self.encoder, self.critic_kind = encoder, critic
+        # An encoder with parameters (an nn.Module) becomes a submodule: it trains with the heads.
         self.enc = ENCODERS[encoder](tuple(obs_shape))
-        if isinstance(self.enc, nn.Module):  # an encoder with parameters trains with the heads
-            self.add_module("body", self.enc)
         inputs = self.enc.n_features
         self.actor = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(), _layer(hidden, n_actions, 0.01))
         # critic "q": Q(s, ·) over the actions (IHAC's eq. 1); PPO then uses V = Σ_a π(a|s) Q(s, a).

@@ -1,0 +1,139 @@
+"""MiniHack tasks behind one gymnasium env: seeded, replayable, with NetHack's quirks handled.
+
+- Seeding: ``reset(seed=...)`` does not seed NetHack's own generators, and a seed set with
+  ``nle.seed`` holds for one reset only. The env draws (core, disp, lgen) for every episode
+  from its own generator, seeded by ``reset(seed=s)``, and seeds NetHack before every reset.
+- Episode ends: NLE reports its step limit as terminated with end status ABORTED; here that
+  is a truncation. At any end NLE has already quit the game and its observation is the
+  post-game screen (glyphs and stats zeroed), so the final observation returned is the last
+  one of the game itself.
+- NLE reuses its arrays; every observation returned is a fresh copy.
+- NLE envs cannot be pickled. Pickling this env records how to rebuild it (its arguments,
+  the episode's NetHack seeds, the actions taken since the episode began and the generator's
+  state); unpickling re-seeds NetHack and replays those actions, so a checkpoint holding the
+  envs resumes the very same games (``--resume`` is exact, as for the other families).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from ...errors import UserError
+from . import layout
+
+OBS_KEYS = ("glyphs", "blstats", "message", "inv_strs", "inv_letters")
+#: Action names as the options and the docs say them (FIRE is sent for its key, 'f').
+ACTION_NAMES = {"N": "north", "E": "east", "S": "south", "W": "west", "NE": "northeast", "SE": "southeast",
+                "SW": "southwest", "NW": "northwest", "QUAFF": "quaff", "FIRE": "f"}
+MOVE_NAMES = ("north", "east", "south", "west", "northeast", "southeast", "southwest", "northwest")
+ABORTED, DEATH, TASK_SUCCESSFUL = -1, 1, 2  # nle StepStatus values
+
+
+#: The policy's actions per task: the smallest set that solves it.
+TASK_ACTIONS = {"LavaCross": MOVE_NAMES + ("quaff", "f"), "Monster": MOVE_NAMES}
+
+
+def action_names(task: str) -> tuple[str, ...]:
+    return TASK_ACTIONS[task]
+
+
+def _make_minihack(task: str, max_steps: int):
+    with warnings.catch_warnings():  # minihack 1.0.2 imports the deprecated pkg_resources
+        warnings.simplefilter("ignore", UserWarning)
+        import minihack  # noqa: F401  (registers MiniHack's ids)
+    from nle import nethack
+
+    if task == "LavaCross":
+        # 8 moves, quaff, and 'f': the potion's letter at the game's "What do you want to
+        # drink?" prompt (NLE's action codes are ASCII, so FIRE is the key 'f').
+        actions = (*nethack.CompassDirection, nethack.Command.QUAFF, nethack.Command.FIRE)
+        return gym.make("MiniHack-LavaCross-Levitate-Potion-Inv-Full-v0", observation_keys=OBS_KEYS,
+                        actions=actions, max_episode_steps=max_steps).unwrapped
+    if task == "Monster":
+        from minihack.envs.room import MiniHackRoom
+
+        # §4.3: a 10x10 room, two monsters chasing the agent, stairs to reach; the paper's
+        # example prompt shows a Rogue. Moving into a monster attacks it.
+        return MiniHackRoom(size=10, n_monster=2, random=True, observation_keys=OBS_KEYS,
+                            character="rog-hum-cha-mal", max_episode_steps=max_steps)
+    raise ValueError(f"unknown NetHack task {task!r}")
+
+
+class NetHackEnv(gym.Env):
+    metadata = {"render_modes": []}
+
+    def __init__(self, task: str = "LavaCross", max_steps: int = 400):
+        self._init = {"task": task, "max_steps": max_steps}
+        self.task, self.max_steps = task, max_steps
+        self._nle = _make_minihack(task, max_steps)
+        self.action_names = tuple(ACTION_NAMES.get(a.name, a.name.lower()) for a in self._nle.actions)
+        assert self.action_names == action_names(task), self.action_names
+        self.action_space = spaces.Discrete(len(self._nle.actions))
+        self.observation_space = spaces.Box(0, 255, shape=(layout.SIZE,), dtype=np.uint8)
+        self._rng = np.random.default_rng()
+        self._seeds: tuple[int, int, int] | None = None
+        self._done = False
+        self._actions: list[int] = []
+        self._buf = np.zeros(layout.SIZE, dtype=np.uint8)
+        self._last = self._buf.copy()
+
+    # --- gymnasium API ---------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        core, disp, lgen = (int(v) for v in self._rng.integers(0, 2**63, 3))
+        self._start(core, disp, lgen)
+        return self._last.copy(), {"success": False}
+
+    def step(self, action):
+        action = int(action)
+        if self._seeds is None or self._done:
+            raise RuntimeError("step() outside an episode; call reset() first")
+        try:
+            obs, reward, done, _, info = self._nle.step(action)
+        except Exception as exc:  # the game process failed: one line, the run can --resume
+            raise UserError(f"NetHack failed mid-episode ({exc.__class__.__name__}: {exc}); the run directory "
+                            "is intact: continue with 'ihac train --resume RUN_DIR'") from None
+        self._actions.append(action)
+        self._done = bool(done)
+        status = int(info.get("end_status", 0))
+        terminated = bool(done) and status != ABORTED
+        truncated = bool(done) and status == ABORTED
+        if not done:
+            self._last = layout.pack(obs, self._buf).copy()
+        success = status == TASK_SUCCESSFUL
+        return self._last.copy(), float(reward), terminated, truncated, {"success": success,
+                                                                         "dead": status == DEATH}
+
+    def close(self):
+        self._nle.close()
+
+    # --- seeding and replay -------------------------------------------------------------
+    def _start(self, core: int, disp: int, lgen: int) -> None:
+        self._nle.seed(core, disp, False, lgen)
+        obs, _ = self._nle.reset()
+        self._seeds, self._actions, self._done = (core, disp, lgen), [], False
+        self._last = layout.pack(obs, self._buf).copy()
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {"init": self._init, "seeds": self._seeds, "actions": list(self._actions),
+                "rng": self._rng.bit_generator.state, "np_random": self._np_random}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(**state["init"])
+        self._rng.bit_generator.state = state["rng"]
+        self._np_random = state["np_random"]
+        if state["seeds"] is not None:
+            self._start(*state["seeds"])
+            for action in state["actions"]:
+                obs, _, done, _, _ = self._nle.step(action)
+                self._done = bool(done)
+                if not done:
+                    self._last = layout.pack(obs, self._buf).copy()
+            self._actions = list(state["actions"])
