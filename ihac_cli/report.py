@@ -271,6 +271,42 @@ def tokens_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     return rows
 
 
+def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
+    """IHAC against each LLM-guided baseline, per task x teacher (one setting each): the gain
+    in final success (percentage points, and relative to the baseline) and the share of the
+    baseline's requested tokens IHAC saves, beside the paper's relative figures where it gives
+    them (NetHack: ``success_rate_gain_vs_<method>``, ``token_saving_vs_<method>``)."""
+    rows: list[dict[str, str]] = []
+    if frame.empty:
+        return rows
+    paper = _paper_frame()
+    plain = frame[~frame["sweep_kind"].isin(["ablate", "sensitivity"]) & (frame["variant"].fillna("") == "")]
+    for (task, teacher), g in sorted(plain.groupby(["env", "teacher"], sort=False), key=lambda kg: _order(kg[0])):
+        by_method = {m: mg for m, mg in g.groupby("method") if mg["setting"].nunique() == 1}
+        if "ihac" not in by_method:
+            continue
+        ours = by_method["ihac"]
+        key = (ours["table"].iloc[0], task, "IHAC")
+        p = paper.loc[key].dropna().to_dict() if key in paper.index else {}
+        for method in ("llmxhrl", "llm4teach"):
+            if method not in by_method:
+                continue
+            base = by_method[method]
+            label = METHOD_LABEL[method]
+            ihac_ok, base_ok = ours["final_success_rate"].mean(), base["final_success_rate"].mean()
+            ihac_tok = ours["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in ours else 0.0
+            base_tok = base["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in base else 0.0
+            rows.append({
+                "task": task, "teacher": teacher, "versus": label, "seeds": f"{len(ours)}/{len(base)}",
+                "success_gain_points": f"{100 * (ihac_ok - base_ok):+.1f}",
+                "success_gain_relative_%": f"{100 * (ihac_ok / base_ok - 1):+.1f}" if base_ok > 0 else "",
+                "token_saving_%": f"{100 * (1 - ihac_tok / base_tok):.1f}" if base_tok > 0 else "",
+                "paper_success_gain_%": p.get(f"success_rate_gain_vs_{label}", ""),
+                "paper_token_saving_%": p.get(f"token_saving_vs_{label}", ""),
+            })
+    return rows
+
+
 def _steps_to_success(g: pd.DataFrame) -> str:
     """Mean env steps to the first evaluation at or above the threshold over the seeds that got
     there, and how many did: '239k (2/3)'; '- (0/3)' when none did."""
@@ -487,7 +523,8 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     found = collect(runs_dir, env, method, sweep)
     frame = runs_frame(found.finished)
     not_sensitivity = frame[frame["sweep_kind"] != "sensitivity"] if not frame.empty else frame
-    tables = {**results_tables(frame), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame)}
+    tables = {**results_tables(frame), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
+              "ihac-vs-baselines": relative_table(frame)}
     for param, rows in sensitivity_tables(frame).items():
         tables[f"sensitivity-{param}"] = rows
     quality = teacher_quality(frame)

@@ -35,7 +35,8 @@ def test_longest_named_option_wins_over_one_mentioned_in_passing():
 def test_every_task_has_a_prompt_after_the_paper(task):
     template = load_template(task.name)
     prompt = template.render("Agent sees key, holds nothing.", ["explore", "go to key, pick up key"])
-    opening = {"minigrid": "In a locked 2D grid room", "crafter": "You are a game agent in the Crafter environment."}
+    opening = {"minigrid": "In a locked 2D grid room", "crafter": "You are a game agent in the Crafter environment.",
+               "nethack": "You are a game agent in the Nethack environment."}
     assert prompt.startswith(f"Problem title : {template.title}") and f"Description : {opening[task.family]}" in prompt
     assert "Example:" in prompt and "Answer : (Your Choice)" in prompt
     assert prompt.endswith('Observation : Agent sees key, holds nothing. Choose an option from '

@@ -284,3 +284,20 @@ def test_the_teacher_quality_curve(tmp_path):
                                                            ("LLMxHRL", "0.5")]
     assert rows[1]["agreement"].startswith(f"{noisy['agreement_steps']:.3f}")
     assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
+
+
+def test_ihac_against_the_baselines_beside_the_papers_relative_figures():
+    import pandas as pd
+
+    from ihac_cli.report import relative_table
+
+    rows = [("ihac", 0, 0.9, 1_000.0), ("ihac", 1, 0.7, 3_000.0), ("llmxhrl", 0, 0.6, 20_000.0),
+            ("llmxhrl", 1, 0.8, 20_000.0), ("ppo", 0, 0.1, 0.0)]
+    frame = pd.DataFrame([{"env": "LavaCross", "teacher": "oracle", "method": m, "seed": s, "setting": "{}",
+                           "variant": "", "sweep_kind": None, "table": "nethack", "final_success_rate": ok,
+                           "llm_requested_tokens": tok} for m, s, ok, tok in rows])
+    [row] = relative_table(frame)
+    assert (row["task"], row["versus"], row["seeds"]) == ("LavaCross", "LLMxHRL", "2/2")
+    assert row["success_gain_points"] == "+10.0" and row["success_gain_relative_%"] == "+14.3"
+    assert row["token_saving_%"] == "90.0"
+    assert row["paper_success_gain_%"] == "14.75" and row["paper_token_saving_%"] == "90"

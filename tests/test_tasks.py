@@ -39,9 +39,10 @@ def test_every_task_provides_the_contract(task):
     assert env.observation_space.contains(obs)
     assert env.action_space.n == task.n_actions
     text = task.trans(obs)
-    assert text.startswith("Agent sees ") and text.endswith(".")
+    assert text and text.endswith(".")
+    assert text.startswith("Agent sees ") or task.family == "nethack"  # NetHack: the language wrapper's lines
     offered = task.options(obs)
-    assert "explore" in [o.label for o in offered]
+    assert offered and ("explore" in [o.label for o in offered] or task.family == "nethack")  # NetHack: moves
     assert [o.label for o in offered] == task.text_options(text)
     if task.family == "minigrid":
         assert task.n_actions == 6 and ", holds " in text and offered[0] == Option("explore", None, "explore")
