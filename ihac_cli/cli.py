@@ -223,7 +223,7 @@ def eval_(
     except Exception as exc:
         raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
                         "it was not written by 'ihac train'") from None
-    task = get_task(cfg.env).configured(cfg.reward)
+    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     probe = task.make_env()
     net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
                       critic=cfg.switches.critic)
@@ -423,7 +423,8 @@ def sensitivity(
 @user_errors
 def sweep_cmd(
     grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file (base = {...}, grid = {field = [values]}) "
-                                                      "or a shipped grid: table1 (5,000 iterations), table1-500, table1-ppo.")],
+                                                      "or a shipped grid: table1 (5,000 iterations), table1-500, "
+                                                      "table1-ppo, switch, teacher-quality, nethack, crafter.")],
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
     only: Annotated[list[str] | None, typer.Option("--only", help="Run only part of the grid: FIELD=V1,V2 "

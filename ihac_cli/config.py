@@ -102,6 +102,11 @@ class TrainConfig:
     critic_warmup: int = 0  # the first this-many phase-II iterations train the critic only
     anchor_kl_coef: float = 0.0  # phase II adds coef · KL(π_θ ‖ π_phase-I), decaying linearly ...
     anchor_kl_iterations: int = 0  # ... to 0 over this many phase-II iterations
+    # --- PPG's auxiliary phase (Cobbe et al. 2021; Moon et al. 2023's Crafter base, Table 6) ---
+    aux_every: int = 0  # every this many PPO iterations, an auxiliary phase (0 = off) ...
+    aux_epochs: int = 6  # ... of this many epochs over those iterations' rollouts:
+    aux_value_coef: float = 1.0  # value distillation to the rollouts' returns ...
+    aux_kl_coef: float = 1.0  # ... plus KL(π_pre-phase ‖ π_θ), keeping the policy where it was
     ks_init: float = 10.0  # LLM4Teach distillation weight, decreasing linearly ...
     ks_step: float = 0.005  # ... by this much per iteration ...
     ks_min: float = 0.1  # ... down to this
@@ -155,9 +160,11 @@ class TrainConfig:
         if not 0 < self.teacher_smoothing < 1:
             # 0 leaves π_LLM one-hot (infinite KL, NaN probabilities); 1 ignores the teacher.
             raise UserError(f"teacher_smoothing must be in (0, 1), got {self.teacher_smoothing}")
-        for name in ("critic_refit_epochs", "critic_warmup", "anchor_kl_iterations"):
+        for name in ("critic_refit_epochs", "critic_warmup", "anchor_kl_iterations", "aux_every"):
             if getattr(self, name) < 0:
                 raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.aux_epochs <= 0 or self.aux_value_coef < 0 or self.aux_kl_coef < 0:
+            raise UserError("aux_epochs must be positive and aux_value_coef, aux_kl_coef >= 0")
         if self.anchor_kl_coef < 0:
             raise UserError(f"anchor_kl_coef must be >= 0, got {self.anchor_kl_coef}")
         if self.anchor_kl_coef > 0 and self.anchor_kl_iterations == 0:
@@ -221,7 +228,8 @@ class TrainConfig:
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
-                "teacher_noise_kind", "steps_per_iteration", "reward")
+                "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",
+                "aux_value_coef", "aux_kl_coef")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:
@@ -251,6 +259,9 @@ _PAPER_FIELDS = {
     ("il", "sampling_update_interval"): "lambda_interval",
     ("il", "pretraining_fraction"): "pretrain_fraction",
     ("il", "steps_per_iteration"): "steps_per_iteration",
+    ("rl", "aux_epochs"): "aux_epochs",
+    ("rl", "value_distill_coef"): "aux_value_coef",
+    ("rl", "aux_kl_coef"): "aux_kl_coef",
     ("il", "parallel_envs"): "num_envs",
 }
 

@@ -42,7 +42,7 @@ from .llm.ledger import Ledger, LedgerRow
 METRIC_COLUMNS = [
     "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
     "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss",
-    "il_policy_kl", "il_td_loss", "refit_value_loss", "anchor_kl", "lambda", "distill_coef",
+    "il_policy_kl", "il_td_loss", "refit_value_loss", "anchor_kl", "aux_value_loss", "aux_kl", "lambda", "distill_coef",
     *(f"llm_{c}" for c in LEDGER_COLUMNS), "steps_per_second", "time_s",
 ]
 EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_steps_success", "avg_return",
@@ -105,7 +105,7 @@ def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run (or continue) training in ``run_dir``; returns the contents of result.json."""
-    task = get_task(cfg.env).configured(cfg.reward)
+    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     eval_columns = [*EVAL_COLUMNS, *task.outcomes]
     torch.set_num_threads(cfg.torch_threads)
     run_dir = Path(run_dir)
@@ -182,6 +182,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                 since = it - n_il  # phase-II iterations before this one (n_il = 0 without phase I)
                 anchor = cfg.anchor_kl_coef * max(0.0, 1 - since / cfg.anchor_kl_iterations) if cfg.anchor_kl_coef else 0.0
                 losses = algo.update(ks, critic_only=bool(n_il) and since < cfg.critic_warmup, anchor_coef=anchor)
+                if cfg.aux_every:
+                    losses.update(algo.auxiliary())
             led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()

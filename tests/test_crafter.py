@@ -260,3 +260,17 @@ def test_preset_follows_tables_6_and_7():
     assert (cfg.pretrain_fraction, cfg.lambda_decay, cfg.lambda_interval, cfg.alpha, cfg.kl_target_coef) == (
         0.2, 0.95, 10, 0.25, 0.5)
     assert cfg.eval_every == 5 and cfg.encoder == "crafter-local"
+
+
+def test_the_papers_impala_network_reads_the_pixels_the_task_then_renders():
+    cfg = resolve_config(env="MSP", encoder="impala", hidden=1024, aux_every=8)
+    task = MSP.configured(cfg.reward, cfg.encoder)
+    env = task.make_env()
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (64 * 64 * 3 + LAYOUT.size,) and env.observation_space.contains(obs)
+    assert MSP.trans(obs) == "Agent sees grass tree cow. You have nothing."  # the symbolic tail is still there
+    net = ActorCritic(obs.shape, 17, cfg.hidden, "impala")
+    logits, value = net(torch.from_numpy(np.stack([obs, obs])))
+    assert logits.shape == (2, 17) and value.shape == (2,)
+    assert [m.out_channels for m in net.enc.cnn if isinstance(m, torch.nn.Conv2d)] == [64, 128, 128]
+    assert (cfg.aux_epochs, cfg.aux_value_coef, cfg.aux_kl_coef) == (6, 1.0, 1.0)  # Table 6

@@ -72,3 +72,35 @@ def test_update_reports_finite_losses():
     assert set(losses) == {"policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss"}
     assert all(np.isfinite(v) for v in losses.values())
     assert 0 < losses["entropy"] <= np.log(6) + 1e-6
+
+
+def test_fixed_length_rollouts_collect_exactly_steps_per_iteration():
+    cfg, envs, algo, state = _toy(ContextBandit, 2, steps_per_iteration=7)
+    stats = algo.collect(envs, state)
+    assert algo.buffer.size == 7 and stats.steps == 14
+
+
+def test_ppg_auxiliary_phase_runs_every_n_iterations_and_keeps_the_policy_close():
+    cfg, envs, algo, state = _toy(ContextBandit, 2, trajectories_per_iteration=16, aux_every=2, aux_epochs=3)
+    seen = []
+    for _ in range(4):
+        algo.collect(envs, state)
+        algo.update()
+        obs = algo.buffer.flat("obs").clone()
+        with torch.no_grad():
+            before = torch.log_softmax(algo.net.forward_encoded(obs)[0], -1)
+        aux = algo.auxiliary()
+        seen.append(sorted(aux))
+        if aux:
+            with torch.no_grad():
+                after = torch.log_softmax(algo.net.forward_encoded(obs)[0], -1)
+            kl = (before.exp() * (before - after)).sum(-1).mean().item()
+            assert np.isfinite(aux["aux_value_loss"]) and 0 <= aux["aux_kl"] < 0.1 and kl < 0.1
+    assert seen == [[], ["aux_kl", "aux_value_loss"], [], ["aux_kl", "aux_value_loss"]]
+    assert algo.aux_store == []
+    algo.collect(envs, state)
+    algo.update()
+    algo.auxiliary()
+    restored = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
+    restored.load_state_dict(algo.state_dict())
+    assert len(restored.aux_store) == 1 and torch.equal(restored.aux_store[0][0], algo.aux_store[0][0])

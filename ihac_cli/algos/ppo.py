@@ -74,6 +74,7 @@ class PPO:
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
         self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order
         self.anchor: ActorCritic | None = None  # π_phase-I for the opt-in anchor KL (freeze_anchor)
+        self.aux_store: list[tuple[torch.Tensor, torch.Tensor]] = []  # (encoded obs, returns) since the last aux phase
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
         capacity = cfg.steps_per_iteration or math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
@@ -227,6 +228,41 @@ class PPO:
                 n_updates += 1
         return {k: v / max(n_updates, 1) for k, v in totals.items()}
 
+    # --- PPG's auxiliary phase (opt-in; the paper's Crafter base) ----------------------
+    def auxiliary(self) -> dict[str, float]:
+        """Keep this iteration's rollout; every ``aux_every`` iterations run the auxiliary
+        phase over the kept ones: ``aux_epochs`` epochs of value distillation to their returns
+        plus KL(π_pre ‖ π_θ) to the policy as it was before the phase (PPG's behaviour
+        cloning term), then drop them. Returns the phase's losses (empty between phases)."""
+        cfg, buf = self.cfg, self.buffer
+        self.aux_store.append((buf.flat("obs").clone(), buf.flat("returns").clone()))
+        if len(self.aux_store) < cfg.aux_every:
+            return {}
+        obs = torch.cat([o for o, _ in self.aux_store])
+        returns = torch.cat([r for _, r in self.aux_store])
+        self.aux_store = []
+        with torch.no_grad():
+            old_logp = torch.cat([torch.log_softmax(self.net.forward_encoded(obs[i:i + 1024])[0], -1)
+                                  for i in range(0, len(obs), 1024)])
+        totals, n = {"aux_value_loss": 0.0, "aux_kl": 0.0}, 0
+        for _ in range(cfg.aux_epochs):
+            order = self.shuffler.permutation(len(obs))
+            for start in range(0, len(order), cfg.minibatch_size):
+                mb = torch.from_numpy(order[start:start + cfg.minibatch_size])
+                logits, values = self.net.forward_encoded(obs[mb])
+                logp = torch.log_softmax(logits, -1)
+                value_loss = 0.5 * ((values - returns[mb]) ** 2).mean()
+                kl = (old_logp[mb].exp() * (old_logp[mb] - logp)).sum(-1).mean()
+                loss = cfg.aux_value_coef * value_loss + cfg.aux_kl_coef * kl
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.net.parameters(), cfg.max_grad_norm, foreach=True)
+                self.optimizer.step()
+                totals["aux_value_loss"] += value_loss.item()
+                totals["aux_kl"] += kl.item()
+                n += 1
+        return {k: v / max(n, 1) for k, v in totals.items()}
+
     # --- IHAC's hand-over (opt-in remedies, beyond the paper) ------------------------
     def freeze_anchor(self) -> None:
         """Keep a frozen copy of the network as π_phase-I for the anchor KL term."""
@@ -263,6 +299,7 @@ class PPO:
             "sampler": self.sampler.get_state(),
             "shuffler": self.shuffler.bit_generator.state,
             **({"anchor": self.anchor.state_dict()} if self.anchor is not None else {}),
+            **({"aux_store": self.aux_store} if self.aux_store else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
@@ -273,3 +310,4 @@ class PPO:
         if "anchor" in state:
             self.freeze_anchor()
             self.anchor.load_state_dict(state["anchor"])
+        self.aux_store = list(state.get("aux_store", []))

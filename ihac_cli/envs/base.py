@@ -92,17 +92,23 @@ class Task:
     #: The rewards the env offers (``TrainConfig.reward``); the first is the default, and
     #: ``make_env(reward=name)`` selects another.
     rewards: tuple[str, ...] = ("task",)
+    #: ``make_env`` options an encoder needs (Crafter's ``impala`` reads pixels: obs_mode=pixels).
+    encoder_env_options: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def n_actions(self) -> int:
         return len(self.action_names)
 
-    def configured(self, reward: str = "") -> Task:
-        """This task with its env built for a run's settings (the reward it trains on)."""
-        if not reward or reward == self.rewards[0]:
+    def configured(self, reward: str = "", encoder: str = "") -> Task:
+        """This task with its env built for a run's settings: the reward it trains on and what
+        its encoder reads."""
+        options = dict(self.encoder_env_options.get(encoder, {}))
+        if reward and reward != self.rewards[0]:
+            options["reward"] = reward
+        if not options:
             return self
         make = self.make_env
-        return replace(self, make_env=lambda **kw: make(reward=reward, **kw))
+        return replace(self, make_env=lambda **kw: make(**{**options, **kw}))
 
     @staticmethod
     def is_success(info: dict[str, Any]) -> bool:

@@ -49,5 +49,6 @@ for _name, _aliases, _goal, _achievements, _desc in _SPECS:
         name=_name, family=FAMILY, env_id=_id, make_env=_make(_id), trans=skills.trans, options=skills.options,
         action_net=skills.action_net, expert=skills.expert, text_options=skills.text_options,
         action_names=skills.ACTIONS, max_steps=MAX_STEPS, aliases=_aliases, description=_desc,
-        preset_overrides=PRESET, encoders=("crafter-local",), outcomes=_achievements, rewards=("task", "upstream"),
+        preset_overrides=PRESET, encoders=("crafter-local", "impala"), outcomes=_achievements,
+        rewards=("task", "upstream"), encoder_env_options={"impala": {"obs_mode": "pixels"}},
     ))
