@@ -296,15 +296,22 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
             ihac_ok, base_ok = ours["final_success_rate"].mean(), base["final_success_rate"].mean()
             ihac_tok = ours["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in ours else 0.0
             base_tok = base["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in base else 0.0
+            ihac_q, base_q = _queries(ours), _queries(base)
             rows.append({
                 "task": task, "teacher": teacher, "versus": label, "seeds": f"{len(ours)}/{len(base)}",
                 "success_gain_points": f"{100 * (ihac_ok - base_ok):+.1f}",
                 "success_gain_relative_%": f"{100 * (ihac_ok / base_ok - 1):+.1f}" if base_ok > 0 else "",
                 "token_saving_%": f"{100 * (1 - ihac_tok / base_tok):.1f}" if base_tok > 0 else "",
+                # Teacher queries (sent + cache hits): the oracle's tokens are 0, its queries are not.
+                "query_saving_%": f"{100 * (1 - ihac_q / base_q):.1f}" if base_q > 0 else "",
                 "paper_success_gain_%": p.get(f"success_rate_gain_vs_{label}", ""),
                 "paper_token_saving_%": p.get(f"token_saving_vs_{label}", ""),
             })
     return rows
+
+
+def _queries(g: pd.DataFrame) -> float:
+    return float(sum(g[c].fillna(0).mean() for c in ("llm_requests", "llm_cache_hits") if c in g))
 
 
 def _steps_to_success(g: pd.DataFrame) -> str:

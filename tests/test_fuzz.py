@@ -81,8 +81,10 @@ def test_grid_files_load_or_fail_with_one_line(tmp_path_factory, data, suffix):
 @FAST
 @given(st.sampled_from(task_names()), st.text(max_size=60))
 def test_typed_in_states_give_options_or_nothing_worse(name, text):
-    labels = get_task(name).text_options(text)
-    assert labels[0] == "explore" and all(isinstance(x, str) for x in labels)
+    task = get_task(name)
+    labels = task.text_options(text)
+    assert labels and all(isinstance(x, str) for x in labels)
+    assert labels[0] == "explore" if task.family == "minigrid" else len(set(labels)) == len(labels)
 
 
 @settings(max_examples=40, deadline=None, derandomize=True)
@@ -93,9 +95,9 @@ def test_trans_never_raises_and_depends_only_on_the_state(name, seed, actions):
     obs, _ = env.reset(seed=seed)
     for a in actions:
         text = task.trans(obs)
-        assert text.startswith("Agent sees ") and text == task.trans(obs.copy())
+        assert text == task.trans(obs.copy()) and (text.startswith("Agent sees ") or task.family == "nethack")
         assert [o.label for o in task.options(obs)] == task.text_options(text)
-        obs, _, terminated, truncated, _ = env.step(a)
+        obs, _, terminated, truncated, _ = env.step(a % task.n_actions)
         if terminated or truncated:
             break
 

@@ -295,9 +295,10 @@ def test_ihac_against_the_baselines_beside_the_papers_relative_figures():
             ("llmxhrl", 1, 0.8, 20_000.0), ("ppo", 0, 0.1, 0.0)]
     frame = pd.DataFrame([{"env": "LavaCross", "teacher": "oracle", "method": m, "seed": s, "setting": "{}",
                            "variant": "", "sweep_kind": None, "table": "nethack", "final_success_rate": ok,
-                           "llm_requested_tokens": tok} for m, s, ok, tok in rows])
+                           "llm_requested_tokens": tok, "llm_requests": tok / 100, "llm_cache_hits": 0.0}
+                          for m, s, ok, tok in rows])
     [row] = relative_table(frame)
     assert (row["task"], row["versus"], row["seeds"]) == ("LavaCross", "LLMxHRL", "2/2")
     assert row["success_gain_points"] == "+10.0" and row["success_gain_relative_%"] == "+14.3"
-    assert row["token_saving_%"] == "90.0"
+    assert row["token_saving_%"] == "90.0" and row["query_saving_%"] == "90.0"
     assert row["paper_success_gain_%"] == "14.75" and row["paper_token_saving_%"] == "90"
