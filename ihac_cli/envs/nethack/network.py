@@ -9,7 +9,6 @@ of the step on a CPU and the crop covers these tasks' maps.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 from nle import nethack as nh
@@ -74,4 +73,3 @@ class NetHackGlyphEncoder(Encoder, nn.Module):
 
 
 register_encoder("nethack-glyphs", NetHackGlyphEncoder)
-_ = np  # numpy arrays come in through obs.numpy()
