@@ -94,7 +94,9 @@ def test_trans_matches_the_hand_checked_lavacross_start():
     # Seed 0: the agent at (34, 9) in a 13x7 walled room, the lava column 4 cells east (x = 38),
     # the stairs at (42, 12): 8 east, 3 south (Chebyshev 8: far; 110.6 degrees: east southeast).
     lines = LC.trans(obs).strip(".").strip('"').split('", "')
-    assert lines[:2] == ["Message: f - a fizzy potion.", "You have a +1 club (weapon in hand)"]
+    # The moon phase comes from the seed (fix_moon_phase), not the clock: this one is full.
+    assert lines[:2] == ["Message: You are lucky!  Full moon tonight.  f - a fizzy potion.",
+                         "You have a +1 club (weapon in hand)"]
     assert "You have a fizzy potion" in lines
     assert lines[lines.index("You have a fizzy potion") + 1:][:3] == ["HP: 16/16", "Hunger: Not Hungry",
                                                                         "Condition: None"]
@@ -178,3 +180,21 @@ def test_preset_follows_tables_4_and_5():
     assert (cfg.trajectories_per_iteration, cfg.learning_rate, cfg.lambda_decay, cfg.pretrain_fraction) == (
         10, 1e-3, 0.97, 0.10)
     assert (cfg.eval_every, cfg.eval_episodes, cfg.encoder) == (10, 5, "nethack-glyphs")
+
+
+def test_a_replay_that_does_not_reproduce_the_game_is_refused():
+    env = MON.make_env()
+    env.reset(seed=2)
+    env.step(0)
+    state = env.unwrapped.__getstate__()
+    state["digest"] = "0" * 64  # as if the replayed game had come out differently
+    clone = object.__new__(type(env.unwrapped))
+    with pytest.raises(UserError, match="did not reproduce"):
+        clone.__setstate__(state)
+
+
+def test_lavacross_honours_its_step_limit():
+    env = LC.make_env(max_steps=3)
+    obs, _ = env.reset(seed=0)
+    ends = [env.step(LC.action_names.index("west"))[2:4] for _ in range(3)]
+    assert ends[-1] == (False, True) and ends[0] == (False, False)

@@ -103,8 +103,10 @@ def _in_view(state: State, target: int) -> bool:
 
 
 def _near_table(state: State) -> bool:
+    """Upstream's test for crafting (``World.nearby(pos, 1)``), slicing exactly as it does
+    (at the map's edge its slice is empty: no crafting there)."""
     x, y = state.pos
-    return bool((state.materials[max(x - 1, 0): x + 2, max(y - 1, 0): y + 2] == TABLE).any())
+    return bool((state.materials[x - 1: x + 2, y - 1: y + 2] == TABLE).any())
 
 
 def _status(state: State) -> str:

@@ -16,6 +16,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import warnings
 from typing import Any
 
@@ -48,19 +49,24 @@ def _make_minihack(task: str, max_steps: int):
         import minihack  # noqa: F401  (registers MiniHack's ids)
     from nle import nethack
 
+    # fix_moon_phase: otherwise NetHack reads the real clock (full moon: +1 Luck and a message;
+    # Friday 13th, night), and one seed would give different games on different days.
     if task == "LavaCross":
+        from minihack.envs.skills_lava import MiniHackLCLevitatePotionInv
+
         # 8 moves, quaff, and 'f': the potion's letter at the game's "What do you want to
-        # drink?" prompt (NLE's action codes are ASCII, so FIRE is the key 'f').
+        # drink?" prompt (NLE's action codes are ASCII, so FIRE is the key 'f'). The potion is
+        # always item f here (the Caveman's sixth item).
         actions = (*nethack.CompassDirection, nethack.Command.QUAFF, nethack.Command.FIRE)
-        return gym.make("MiniHack-LavaCross-Levitate-Potion-Inv-Full-v0", observation_keys=OBS_KEYS,
-                        actions=actions, max_episode_steps=max_steps).unwrapped
+        return MiniHackLCLevitatePotionInv(observation_keys=OBS_KEYS, actions=actions, max_episode_steps=max_steps,
+                                           fix_moon_phase=True)
     if task == "Monster":
         from minihack.envs.room import MiniHackRoom
 
         # §4.3: a 10x10 room, two monsters chasing the agent, stairs to reach; the paper's
         # example prompt shows a Rogue. Moving into a monster attacks it.
         return MiniHackRoom(size=10, n_monster=2, random=True, observation_keys=OBS_KEYS,
-                            character="rog-hum-cha-mal", max_episode_steps=max_steps)
+                            character="rog-hum-cha-mal", max_episode_steps=max_steps, fix_moon_phase=True)
     raise ValueError(f"unknown NetHack task {task!r}")
 
 
@@ -123,7 +129,11 @@ class NetHackEnv(gym.Env):
 
     def __getstate__(self) -> dict[str, Any]:
         return {"init": self._init, "seeds": self._seeds, "actions": list(self._actions),
-                "rng": self._rng.bit_generator.state, "np_random": self._np_random}
+                "rng": self._rng.bit_generator.state, "np_random": self._np_random,
+                "digest": self._digest()}
+
+    def _digest(self) -> str:
+        return hashlib.sha256(self._last.tobytes() + bytes([self._done])).hexdigest()
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__init__(**state["init"])
@@ -131,9 +141,16 @@ class NetHackEnv(gym.Env):
         self._np_random = state["np_random"]
         if state["seeds"] is not None:
             self._start(*state["seeds"])
-            for action in state["actions"]:
-                obs, _, done, _, _ = self._nle.step(action)
-                self._done = bool(done)
-                if not done:
-                    self._last = layout.pack(obs, self._buf).copy()
+            try:
+                for action in state["actions"]:
+                    obs, _, done, _, _ = self._nle.step(action)
+                    self._done = bool(done)
+                    if not done:
+                        self._last = layout.pack(obs, self._buf).copy()
+            except Exception as exc:
+                raise UserError(f"NetHack failed while replaying a saved game ({exc.__class__.__name__}: {exc}); "
+                                "the checkpoint cannot be resumed") from None
             self._actions = list(state["actions"])
+            if "digest" in state and self._digest() != state["digest"]:
+                raise UserError("replaying a saved NetHack game did not reproduce it (another nle version?); "
+                                "the checkpoint cannot be resumed exactly")

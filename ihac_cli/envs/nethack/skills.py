@@ -70,8 +70,7 @@ class Skills:
         out = [Option("move", move, f"move {move}") for move in PAPER_ORDER]
         out += [Option("attack", move, f"attack the {name}") for name, move in _adjacent_monsters(state)]
         if self.can_drink:
-            out += [Option("drink", letter, f"drink the {item}") for letter, item in _potions(state)
-                    if f"[{letter}" in state.message or DRINK_PROMPT not in state.message]
+            out += [Option("drink", letter, f"drink the {item}") for letter, item in _potions(state)]
         return out
 
     def options(self, obs: np.ndarray) -> list[Option]:
@@ -126,7 +125,9 @@ class Skills:
         by_kind = {o.kind: o for o in reversed(offered)}
         if "drink" in by_kind and not state.levitating:
             return by_kind["drink"]
-        if "attack" in by_kind and "Really attack" not in state.message:
+        if "Really attack" in state.message:  # a peaceful monster: answer no ('n' is the southeast key)
+            return next(o for o in offered if o.label == "move southeast")
+        if "attack" in by_kind:
             return by_kind["attack"]
         move = path_step(state)
         return next(o for o in offered if o.kind == "move" and o.target == (move or "north"))
