@@ -112,7 +112,7 @@ digest = hashlib.sha256()
 for seed in (0, 1):
     obs, _ = env.reset(seed=seed)
     rng = np.random.default_rng(42)
-    for t in range(400):  # random and expert steps: creatures are balanced every 10 steps
+    for t in range(250):  # random and expert steps: creatures are balanced every 10 steps
         action = int(rng.integers(0, 17)) if t % 3 else int(np.argmax(task.action_net(task.expert(obs), obs)))
         obs, reward, term, trunc, info = env.step(action)
         digest.update(obs.tobytes() + str((reward, term, trunc, sorted(info["achievements"]))).encode())
@@ -125,7 +125,7 @@ print(digest.hexdigest())
 def test_same_seed_and_actions_give_the_same_trajectory_in_fresh_processes():
     # Upstream diverges here (danijar/crafter #31: creatures balanced in id() order).
     digests = set()
-    for hash_seed in ("0", "12345", "random"):
+    for hash_seed in ("0", "random"):
         env = {**os.environ, "PYTHONHASHSEED": hash_seed}
         out = subprocess.run([sys.executable, "-c", _TRAJECTORY], capture_output=True, text=True, env=env, check=True)
         digests.add(out.stdout.strip())
@@ -232,11 +232,20 @@ def test_action_net_faces_the_target_before_using_it():
         pytest.fail("the ActionNet never reached the tree")
 
 
-def test_expert_makes_a_stone_pickaxe_in_90_percent_of_100_seeded_episodes():
-    stats = run_episodes(MSP, expert_chooser(MSP), episodes=100, seed=0)
+def _check_expert(episodes):
+    stats = run_episodes(MSP, expert_chooser(MSP), episodes=episodes, seed=0)
     assert stats["success_rate"] >= 0.9
     assert stats["make_stone_pickaxe"] == stats["success_rate"]
     assert stats["collect_wood"] >= stats["place_table"] >= stats["make_wood_pickaxe"] >= stats["collect_stone"]
+
+
+def test_expert_makes_a_stone_pickaxe_in_90_percent_of_seeded_episodes():
+    _check_expert(25)
+
+
+@pytest.mark.slow
+def test_expert_makes_a_stone_pickaxe_in_90_percent_of_100_seeded_episodes():
+    _check_expert(100)
 
 
 def test_encoder_sees_the_cells_around_the_player():

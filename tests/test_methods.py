@@ -10,7 +10,7 @@ from typer.testing import CliRunner
 from ihac_cli.algos.ppo import PPO
 from ihac_cli.cli import app
 from ihac_cli.config import resolve_config
-from ihac_cli.envs import task_names
+from ihac_cli.envs import get_task, task_names
 from ihac_cli.trainer import TIMING_COLUMNS
 
 runner = CliRunner()
@@ -29,9 +29,11 @@ def _train(tmp_path, name, *args):
 
 @pytest.mark.parametrize("task", task_names())
 @pytest.mark.parametrize("method", ["ppo", "ihac", "llm4teach", "llmxhrl"])
-def test_every_method_runs_two_iterations_on_every_minigrid_task(tmp_path, task, method):
+def test_every_method_runs_two_iterations_on_every_task(tmp_path, task, method):
+    # Crafter's preset collects 8 x 512 steps an iteration; a few steps are enough here.
+    short = ["--set", "steps_per_iteration=16"] if get_task(task).family == "crafter" else []
     run, rows = _train(tmp_path, "r", "--env", task, "--method", method, "--iterations", "2", "--llm", "oracle",
-                       "--set", "pretrain_fraction=0.5")
+                       "--set", "pretrain_fraction=0.5", *short)
     assert len(rows) == 2 and json.loads((run / "result.json").read_text())["status"] == "finished"
     asked = [int(r["llm_requests"]) for r in rows]
     if method == "ppo":

@@ -132,13 +132,13 @@ def test_runs_of_other_versions_are_skipped_with_the_reason_or_noted(runs, tmp_p
 
     rewrite("SimpleDoorKey-ppo-seed0", older)
     rewrite("SimpleDoorKey-ppo-seed1", newer)
-    shutil.copytree(root / "SimpleDoorKey-ihac-seed0", root / "LavaCross-ihac-seed0")
-    rewrite("LavaCross-ihac-seed0", lambda meta: meta["config"].update(env="LavaCross"))
+    shutil.copytree(root / "SimpleDoorKey-ihac-seed0", root / "Skyrim-ihac-seed0")
+    rewrite("Skyrim-ihac-seed0", lambda meta: meta["config"].update(env="Skyrim"))
     result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
     assert result.exit_code == 0, result.output
     text = " ".join(result.output.split())
     assert "ppo-seed0: config.json was written by ihac-cli 0.0.9 with another config schema (lacks encoder)" in text
-    assert "LavaCross-ihac-seed0: its env 'LavaCross' is unknown to this version of ihac" in text
+    assert "Skyrim-ihac-seed0: its env 'Skyrim' is unknown to this version of ihac" in text
     assert "note: finished runs were written by several ihac-cli versions" in text and "0.1.1: 1 runs" in text
     assert [(r["method"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")] == [("IHAC", "1"), ("PPO", "1")]
 
