@@ -51,6 +51,15 @@ class ReportTable:
     columns: tuple[ReportColumn, ...]
 
 
+def gym_factory(env_id: str) -> Callable[..., gym.Env]:
+    """``Task.make_env`` for an env registered with gymnasium: ``gym.make(env_id, **options)``."""
+
+    def make_env(**kwargs: Any) -> gym.Env:
+        return gym.make(env_id, **kwargs)
+
+    return make_env
+
+
 #: What every evaluation records, whatever the family (a family without its own table gets these).
 STANDARD_COLUMNS = (
     ReportColumn("avg_step", "avg_steps", "avg_steps", 1),

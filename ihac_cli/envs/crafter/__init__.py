@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from ..base import ReportColumn, ReportTable, Task
+from ..base import ReportColumn, ReportTable, Task, gym_factory
 from . import network, skills  # noqa: F401  (network registers the crafter-local encoder)
 from .world import TASK_ACHIEVEMENTS
 
@@ -31,13 +31,6 @@ _SPECS = [
 ]
 
 
-def _make(env_id: str):
-    def make_env(**kwargs) -> gym.Env:
-        return gym.make(env_id, **kwargs)
-
-    return make_env
-
-
 TASKS: list[Task] = []
 for _name, _aliases, _goal, _achievements, _desc in _SPECS:
     _id = f"ihac/{_name}-v0"
@@ -46,7 +39,7 @@ for _name, _aliases, _goal, _achievements, _desc in _SPECS:
         gym.register(_id, entry_point="ihac_cli.envs.crafter.world:CrafterEnv", disable_env_checker=True,
                      kwargs={"max_steps": MAX_STEPS, "goal": _goal, "task_achievements": _achievements})
     TASKS.append(Task(
-        name=_name, family=FAMILY, env_id=_id, make_env=_make(_id), trans=skills.trans, options=skills.options,
+        name=_name, family=FAMILY, env_id=_id, make_env=gym_factory(_id), trans=skills.trans, options=skills.options,
         action_net=skills.action_net, expert=skills.expert, text_options=skills.text_options,
         action_names=skills.ACTIONS, max_steps=MAX_STEPS, aliases=_aliases, description=_desc,
         preset_overrides=PRESET, encoders=("crafter-local", "impala"), outcomes=_achievements,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from ..base import STANDARD_COLUMNS, ReportTable, Task
+from ..base import STANDARD_COLUMNS, ReportTable, Task, gym_factory
 from . import skills
 from .rooms import ACTION_NAMES, KeyInBoxEnv, RandomBoxKeyEnv, SimpleDoorKeyEnv, TwoDoorKeyEnv
 
@@ -31,13 +31,6 @@ def _register(name: str, cls: type, max_steps: int) -> str:
     return env_id
 
 
-def _make(env_id: str):
-    def make_env(**kwargs) -> gym.Env:
-        return gym.make(env_id, **kwargs)
-
-    return make_env
-
-
 TASKS: list[Task] = []
 for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
     _id = _register(_name, _cls, _max_steps)
@@ -46,7 +39,7 @@ for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
             name=_name,
             family=FAMILY,
             env_id=_id,
-            make_env=_make(_id),
+            make_env=gym_factory(_id),
             trans=skills.trans,
             options=skills.options,
             action_net=skills.action_net,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from ..base import STANDARD_COLUMNS, ReportColumn, ReportTable, Task
+from ..base import STANDARD_COLUMNS, ReportColumn, ReportTable, Task, gym_factory
 from . import language, network, skills  # noqa: F401  (network registers the nethack-glyphs encoder)
 
 FAMILY = "nethack"
@@ -23,13 +23,6 @@ _SPECS = [
 ]
 
 
-def _make(env_id: str):
-    def make_env(**kwargs) -> gym.Env:
-        return gym.make(env_id, **kwargs)
-
-    return make_env
-
-
 def _trans(obs) -> str:
     return language.describe(skills.read(obs))
 
@@ -45,7 +38,7 @@ for _name, _aliases, _max_steps, _desc in _SPECS:
     _names = _action_names(_name)
     _options, _action_net, _expert, _text_options = skills.bind(_names)
     TASKS.append(Task(
-        name=_name, family=FAMILY, env_id=_id, make_env=_make(_id), trans=_trans, options=_options,
+        name=_name, family=FAMILY, env_id=_id, make_env=gym_factory(_id), trans=_trans, options=_options,
         action_net=_action_net, expert=_expert, text_options=_text_options, action_names=_names,
         max_steps=_max_steps, aliases=_aliases, description=_desc, preset_overrides=PRESET,
         encoders=("nethack-glyphs",),
