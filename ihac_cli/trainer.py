@@ -108,6 +108,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     eval_columns = [*EVAL_COLUMNS, *task.outcomes]
     torch.set_num_threads(cfg.torch_threads)
+    # Adam's moments of weights whose inputs stay zero (unseen map cells) decay into float
+    # denormals, which x86 computes ~10x slower (fused Adam took 7 ms a step on TwoDoorKey).
+    # Flushing them changes no metric (tested bit for bit): they are far below a weight's ULP.
+    torch.set_flush_denormal(True)
     run_dir = Path(run_dir)
     probe = task.make_env()
     obs_shape, max_steps = probe.observation_space.shape, task.max_steps

@@ -103,6 +103,10 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
     p = 3 * w - 2
     ax, ay = agent // h + (w - 1), agent % h + (h - 1)
     index = _ego_flat_offsets(w)[direction] + (ax * p + ay)[:, None]  # (B, (2w-1)^2)
+    if c == 4:  # move whole cells: the 4 channels of a cell as one int32 (4x fewer elements)
+        cells = obs.contiguous().view(torch.int32).reshape(b, w, h)
+        padded = F.pad(cells, (h - 1, h - 1, w - 1, w - 1)).reshape(b, p * p)
+        return padded.gather(1, index).view(torch.uint8).reshape(b, 2 * w - 1, 2 * h - 1, c)
     padded = F.pad(obs, (0, 0, h - 1, h - 1, w - 1, w - 1)).reshape(b, p * p, c)
     out = padded.gather(1, index[:, :, None].expand(-1, -1, c))
     return out.reshape(b, 2 * w - 1, 2 * h - 1, c)

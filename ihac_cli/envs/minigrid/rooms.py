@@ -9,11 +9,12 @@ MiniGrid's occlusion, only decides which cells get revealed.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from minigrid.core.constants import COLOR_NAMES, COLOR_TO_IDX, OBJECT_TO_IDX
+from minigrid.core.constants import COLOR_NAMES, COLOR_TO_IDX, DIR_TO_VEC, OBJECT_TO_IDX
 from minigrid.core.grid import Grid
 from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Box, Door, Key
@@ -103,45 +104,39 @@ class MemoryMapEnv(MiniGridEnv):
         (``gen_obs_grid`` + ``Grid.process_vis``) computed in place on the world grid, without
         slicing and rotating Grid copies (which cost most of an env step; tests check the two
         agree cell for cell)."""
-        ax, ay = self.agent_pos
-        dx, dy = self.dir_vec
-        rx, ry = self.right_vec
-        size, half = self.agent_view_size, self.agent_view_size // 2
-        tx, ty = ax + dx * (size - 1) - rx * half, ay + dy * (size - 1) - ry * half
-        width, height, cells = self.width, self.height, self.grid.grid
-        # Per view cell (vx, vy): the world cell's index (-1 beyond the map, which Grid.slice
-        # fills with walls) and whether it hides what lies behind it. Plain lists: this runs
-        # every step, and numpy indexing of single elements is slower than list indexing.
-        where = [[-1] * size for _ in range(size)]
-        opaque = [[True] * size for _ in range(size)]
-        for vx in range(size):
-            for vy in range(size):
-                x, y = tx + vx * rx - vy * dx, ty + vx * ry - vy * dy
-                if 0 <= x < width and 0 <= y < height:
-                    k = y * width + x
-                    cell = cells[k]
-                    where[vx][vy] = k
-                    opaque[vx][vy] = cell is not None and not cell.see_behind()
-        mask = [[False] * size for _ in range(size)]
-        mask[half][size - 1] = True
+        size = self.agent_view_size
+        where = _view_cells(self.width, self.height, size, *self.agent_pos, self.agent_dir)
+        cells = self.grid.grid
+        # Plain lists, flat over view cells (vx * size + vy): this runs every step, and numpy
+        # indexing of single elements is slower than list indexing.
+        opaque = [k < 0 or (cells[k] is not None and not cells[k].see_behind()) for k in where]
+        mask = [False] * (size * size)
+        mask[(size // 2) * size + size - 1] = True
         for j in range(size - 1, -1, -1):  # Grid.process_vis, row by row from the agent outwards
             for i in range(0, size - 1):
-                if mask[i][j] and not opaque[i][j]:
-                    mask[i + 1][j] = True
+                c = i * size + j
+                if mask[c] and not opaque[c]:
+                    mask[c + size] = True
                     if j > 0:
-                        mask[i + 1][j - 1] = mask[i][j - 1] = True
+                        mask[c + size - 1] = mask[c - 1] = True
             for i in range(size - 1, 0, -1):
-                if mask[i][j] and not opaque[i][j]:
-                    mask[i - 1][j] = True
+                c = i * size + j
+                if mask[c] and not opaque[c]:
+                    mask[c - size] = True
                     if j > 0:
-                        mask[i - 1][j - 1] = mask[i][j - 1] = True
-        mem = self.memory
-        for vx in range(size):
-            for vy in range(size):
-                k = where[vx][vy]
-                if mask[vx][vy] and k >= 0:
-                    cell = cells[k]
-                    mem[k % width, k // width, :3] = cell.encode() if cell is not None else (EMPTY, 0, 0)
+                        mask[c - size - 1] = mask[c - 1] = True
+        seen = [k for k, m in zip(where, mask) if m and k >= 0]
+        if not seen:
+            return
+        width, height, mem = self.width, self.height, self.memory
+        codes = [cells[k].encode() if cells[k] is not None else (EMPTY, 0, 0) for k in seen]
+        if len(seen) <= 12:  # a small view: element writes beat building an index array
+            for k, code in zip(seen, codes):
+                mem[k % width, k // width, :3] = code
+            return
+        # memory is (W, H, 4): the world cell k = y * W + x sits at row x * H + y.
+        rows = [(k % width) * height + k // width for k in seen]
+        mem.reshape(width * height, 4)[rows, :3] = codes
 
     def _reveal_minigrid(self) -> np.ndarray:
         """The memory MiniGrid's own ``gen_obs_grid`` would reveal now (the reference for tests)."""
@@ -158,6 +153,23 @@ class MemoryMapEnv(MiniGridEnv):
                 cell = self.grid.get(x, y)
                 mem[x, y, :3] = cell.encode() if cell is not None else (EMPTY, 0, 0)
         return mem
+
+
+@functools.lru_cache(maxsize=4096)
+def _view_cells(width: int, height: int, size: int, ax: int, ay: int, direction: int) -> tuple[int, ...]:
+    """World cell index (y * width + x; -1 beyond the map, which Grid.slice fills with walls)
+    of every view cell (vx, vy), flat as vx * size + vy: the view's geometry, fixed for a
+    position and heading."""
+    dx, dy = DIR_TO_VEC[direction]
+    rx, ry = -dy, dx
+    half = size // 2
+    tx, ty = ax + dx * (size - 1) - rx * half, ay + dy * (size - 1) - ry * half
+    out = []
+    for vx in range(size):
+        for vy in range(size):
+            x, y = tx + vx * rx - vy * dx, ty + vx * ry - vy * dy
+            out.append(int(y * width + x) if 0 <= x < width and 0 <= y < height else -1)
+    return tuple(out)
 
 
 def _beside_door(env: MemoryMapEnv, pos: tuple[int, int]) -> bool:
