@@ -191,3 +191,31 @@ def test_a_planted_pickle_in_the_cache_is_a_miss_with_a_warning_and_never_runs(t
     dist = again.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS)
     assert abs(dist.sum() - 1) < 1e-9 and again.ledger.totals()["requests"] == 1  # answered anew
     assert not marker.exists() and "are ignored and answered anew" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("backend", ["scripted", "oracle"])
+def test_a_state_met_again_is_answered_from_the_teacher_memo_and_billed_as_a_fresh_query(tmp_path, backend):
+    from ihac_cli.algos.teacher import Teacher
+
+    def teacher(name):
+        if backend == "oracle":
+            return Teacher(TASK, Gateway(LLMSettings(backend="oracle", cache_dir=None)))
+        return Teacher(TASK, _gateway(tmp_path / name, "choice", Scripted(["explore", "go to key, pick up key"])))
+
+    env = TASK.make_env()
+    obs, _ = env.reset(seed=3)
+    states = [obs]
+    for action in (0, 1, 0, 1, 2):  # turning back and forth meets the same states again
+        obs, *_ = env.step(action)
+        states.append(obs)
+    memo, fresh = teacher("memo"), teacher("fresh")
+    with_memo = [memo.batch(s[None])[0] for s in states]
+    without = []
+    for s in states:
+        fresh._recent.clear()
+        without.append(fresh.batch(s[None])[0])
+    assert len(memo._recent) < len(states)  # some states did repeat
+    assert all(np.array_equal(a, b) for a, b in zip(with_memo, without))
+    counts = [{k: v for k, v in t.gateway.ledger.totals().items() if k != "seconds"} for t in (memo, fresh)]
+    assert counts[0] == counts[1]
+    assert counts[0]["requests"] + counts[0]["cache_hits"] == len(states)  # every query counted once

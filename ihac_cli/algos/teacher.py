@@ -13,6 +13,7 @@ key" with p = 0.98 in one state, right elsewhere).
 from __future__ import annotations
 
 import hashlib
+from collections import OrderedDict
 
 import numpy as np
 
@@ -20,6 +21,7 @@ from ..envs import Task
 from ..llm.gateway import Gateway
 
 NOISE_KINDS = ("uniform", "systematic")
+RECENT_STATES = 4096  # observations whose π_LLM the teacher keeps
 
 
 def noisy(probs: np.ndarray, text: str, labels: list[str], noise: float, kind: str = "uniform",
@@ -44,16 +46,35 @@ class Teacher:
         self.task, self.gateway = task, gateway
         self.prompt_task = prompt_task  # which prompt template (baseline vs IHAC prompt)
         self.smoothing, self.noise, self.noise_kind, self.seed = smoothing, noise, noise_kind, seed
+        # The last answers by observation: a state met again (a student dithering in place)
+        # skips Trans, options and the ActionNet's plans, which are functions of the state
+        # alone; the query is still billed (Gateway.recount).
+        self._recent: OrderedDict[bytes, tuple[str, list[str], np.ndarray]] = OrderedDict()
 
     def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
         offered = self.task.options(obs)
         labels = [o.label for o in offered]
         text = self.task.trans(obs)
         probs = self.gateway.option_distribution(self.task, text, labels, obs=obs, template=self.prompt_task)
+        self._last_text, self._last_labels = text, labels
         return offered, noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
 
     def action_probs(self, obs: np.ndarray) -> np.ndarray:
         """π_LLM(·|s) for one observation, shape (n_actions,)."""
+        key = obs.tobytes()
+        known = self._recent.get(key)
+        if known is not None:
+            self._recent.move_to_end(key)
+            text, labels, dist = known
+            self.gateway.recount(self.task, text, labels, template=self.prompt_task)
+            return dist.copy()
+        dist = self._action_probs(obs)
+        self._recent[key] = (self._last_text, self._last_labels, dist.copy())
+        if len(self._recent) > RECENT_STATES:
+            self._recent.popitem(last=False)
+        return dist
+
+    def _action_probs(self, obs: np.ndarray) -> np.ndarray:
         offered, probs = self.option_probs(obs)
         dist = np.zeros(self.task.n_actions)
         for option, p in zip(offered, probs):

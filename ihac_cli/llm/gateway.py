@@ -150,6 +150,16 @@ class Gateway:
         self._memo[memo_key] = (dist, usages)
         return dist.copy()
 
+    def recount(self, task: Task, state_text: str, options: list[str], template: str | None = None) -> None:
+        """Bill the ledger for asking again what ``option_distribution`` already answered for
+        these arguments (a caller that keeps the answer still makes the query): the same
+        entries its own memo hit records, and a query for the oracle."""
+        if self.backend is None:
+            self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)
+            return
+        for usage in self._memo[(task.name, template or "ihac", state_text, tuple(options))][1]:
+            self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
+
     def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
              index: int, about: tuple[str, str] = ("", "")) -> tuple[Any, Usage, bool]:
         """(answer, usage, whether it was sent to the backend rather than read from the cache).
