@@ -18,7 +18,7 @@ from .algos.networks import ENCODERS
 from .envs import get_task
 from .errors import UserError
 
-METHODS = ("ppo", "ihac", "llm4teach", "llmxhrl")
+METHODS = ("ppo", "ihac", "ihac+", "llm4teach", "llmxhrl")
 VARIANTS = ("Base", "NP", "NP+NS", "NP+NS+IL", "NP+NS+IL+TV")
 
 
@@ -37,9 +37,22 @@ class Switches:
 METHOD_SWITCHES = {
     "ppo": Switches(llm=False, prompt="ihac", sampling="none", il="off", distill=False, critic="v"),
     "ihac": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
+    # IHAC with the anchor KL at the switch (beyond the paper; docs/results.md, "IHAC's hand-over"):
+    # the same switches, and METHOD_DEFAULTS below.
+    "ihac+": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
     "llm4teach": Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v"),
     "llmxhrl": Switches(llm=True, prompt="baseline", sampling="fixed", il="off", distill=False, critic="v"),
 }
+
+def method_defaults(method: str, iterations: int, pretrain_fraction: float) -> dict[str, Any]:
+    """Config values a method brings beyond its switches (overridable with ``--set``). ihac+:
+    phase II starts with KL(π_θ ‖ π_phase-I) at coefficient 1, decaying linearly to 0 over as
+    many iterations as phase I had (500 at the paper's 5,000)."""
+    if method == "ihac+":
+        return {"anchor_kl_coef": 1.0, "anchor_kl_iterations": max(1, math.ceil(pretrain_fraction * iterations))}
+    return {}
+
+
 # Paper §4.5 (KeyInBox ablation): Base = LLM×HRL; NP adds IHAC's prompt; NP+NS anneals the
 # sampling for the whole run (no IL phase); NP+NS+IL adds phase I with the policy term only
 # (critic untouched); NP+NS+IL+TV is IHAC.
@@ -326,5 +339,7 @@ def resolve_config(**explicit: Any) -> TrainConfig:
     given = {k: v for k, v in explicit.items() if v is not None}
     task = get_task(given.get("env", TrainConfig.env))
     values = {**family_preset(task.family), **task.preset_overrides, **given}
+    base = dataclasses.replace(TrainConfig(), **values)
+    values = {**method_defaults(base.method, base.iterations, base.pretrain_fraction), **values}
     values["env"] = task.name
     return dataclasses.replace(TrainConfig(), **values).validate()

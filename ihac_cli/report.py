@@ -27,7 +27,7 @@ from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
 from .results import STEPS_TO, SUCCESS_THRESHOLD, runs_frame
 
-METHOD_LABEL = {"ihac": "IHAC", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
+METHOD_LABEL = {"ihac": "IHAC", "ihac+": "IHAC+", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
 
 

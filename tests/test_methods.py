@@ -81,6 +81,24 @@ def test_full_variant_is_ihac_bit_for_bit(tmp_path):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
+def test_ihac_plus_is_ihac_with_the_anchor_kl_bit_for_bit(tmp_path):
+    args = ["--env", "SDK", "--iterations", "4", "--llm", "oracle", "--set", "pretrain_fraction=0.5"]
+    a, rows_a = _train(tmp_path, "plus", "--method", "ihac+", *args)
+    b, rows_b = _train(tmp_path, "anchored", "--method", "ihac", *args, "--set", "anchor_kl_coef=1",
+                       "--set", "anchor_kl_iterations=2")
+    assert _rows(rows_a) == _rows(rows_b) and any(r["anchor_kl"] for r in rows_a)
+    wa, wb = _weights(a), _weights(b)
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_ihac_plus_defaults_follow_phase_one_and_yield_to_set():
+    cfg = resolve_config(env="SDK", method="ihac+", iterations=5000)
+    assert (cfg.anchor_kl_coef, cfg.anchor_kl_iterations, cfg.il_iterations()) == (1.0, 500, 500)
+    assert cfg.switches == resolve_config(env="SDK", method="ihac").switches
+    assert resolve_config(env="SDK", method="ihac+", anchor_kl_coef=0.5).anchor_kl_coef == 0.5
+    assert resolve_config(env="SDK", method="ihac").anchor_kl_coef == 0.0
+
+
 def test_policy_only_il_leaves_the_critic_untrained_in_phase_one(tmp_path):
     args = ["--env", "SDK", "--iterations", "2", "--llm", "oracle", "--set", "pretrain_fraction=0.99"]
     initial = PPO(resolve_config(env="SDK", method="ihac", num_envs=2), (10, 10, 4), 6, 150).net.state_dict()
