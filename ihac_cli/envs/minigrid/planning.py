@@ -55,15 +55,6 @@ def read_view(obs: np.ndarray) -> View:
     )
 
 
-def _successors(x: int, y: int, d: int, passable: np.ndarray):
-    yield LEFT, (x, y, (d - 1) % 4)
-    yield RIGHT, (x, y, (d + 1) % 4)
-    dx, dy = DIR_VEC[d]
-    nx, ny = x + dx, y + dy
-    if 0 <= nx < passable.shape[0] and 0 <= ny < passable.shape[1] and passable[nx, ny]:
-        yield FORWARD, (nx, ny, d)
-
-
 def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
     """First action of a shortest action sequence that leaves the agent facing one of
     ``targets`` (A*; heuristic: Manhattan distance to the nearest target minus one, which
@@ -73,6 +64,10 @@ def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
     if view.front in targets:
         return -1
     tlist = list(targets)
+    # Plain lists and inlined successors (left, right, then forward): this runs for every
+    # go-to option at every teacher step.
+    passable = view.passable.tolist()
+    w, hgt = len(passable), len(passable[0])
 
     def h(x: int, y: int) -> int:
         return max(0, min(abs(x - tx) + abs(y - ty) for tx, ty in tlist) - 1)
@@ -81,19 +76,30 @@ def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
     counter = 0  # deterministic tie-breaking in the heap: FIFO among equal f
     frontier = [(h(start[0], start[1]), 0, counter, start, -1)]
     best = {start: 0}
+    far = 1 << 30
+    push, pop = heapq.heappush, heapq.heappop
     while frontier:
-        _, g, _, (x, y, d), first = heapq.heappop(frontier)
-        if g > best.get((x, y, d), 1 << 30):
+        _, g, _, pose, first = pop(frontier)
+        if g > best.get(pose, far):
             continue
+        x, y, d = pose
         dx, dy = DIR_VEC[d]
-        if (x + dx, y + dy) in targets:
+        nx, ny = x + dx, y + dy
+        if (nx, ny) in targets:
             return first
-        for action, nxt in _successors(x, y, d, view.passable):
-            ng = g + 1
-            if ng < best.get(nxt, 1 << 30):
+        ng = g + 1
+        hx = h(x, y)
+        for action, nxt in ((LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))):
+            if ng < best.get(nxt, far):
                 best[nxt] = ng
                 counter += 1
-                heapq.heappush(frontier, (ng + h(nxt[0], nxt[1]), ng, counter, nxt, action if first < 0 else first))
+                push(frontier, (ng + hx, ng, counter, nxt, action if first < 0 else first))
+        if 0 <= nx < w and 0 <= ny < hgt and passable[nx][ny]:
+            nxt = (nx, ny, d)
+            if ng < best.get(nxt, far):
+                best[nxt] = ng
+                counter += 1
+                push(frontier, (ng + h(nx, ny), ng, counter, nxt, FORWARD if first < 0 else first))
     return None
 
 
@@ -117,15 +123,21 @@ def explore_action(view: View) -> int | None:
     targets = frontier_cells(view)
     if not targets:
         return None
+    passable = view.passable.tolist()
+    w, hgt = len(passable), len(passable[0])
     start = (view.pos[0], view.pos[1], view.dir)
     seen = {start}
     queue = deque([(start, -1)])
     while queue:
         (x, y, d), first = queue.popleft()
         dx, dy = DIR_VEC[d]
-        if (x + dx, y + dy) in targets:
+        nx, ny = x + dx, y + dy
+        if (nx, ny) in targets:
             return first
-        for action, nxt in _successors(x, y, d, view.passable):
+        successors = [(LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))]
+        if 0 <= nx < w and 0 <= ny < hgt and passable[nx][ny]:
+            successors.append((FORWARD, (nx, ny, d)))
+        for action, nxt in successors:
             if nxt not in seen:
                 seen.add(nxt)
                 queue.append((nxt, action if first < 0 else first))
