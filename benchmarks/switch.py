@@ -37,9 +37,13 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("paths", nargs="+")
     ap.add_argument("--env", default=None)
+    ap.add_argument("--markdown", action="store_true", help="one Markdown table row per setting (docs/results.md)")
     args = ap.parse_args()
-    runs = pd.concat([load_runs(p, env=args.env, method="ihac") for p in args.paths], ignore_index=True)
-    evals = pd.concat([load_evals(p, env=args.env, method="ihac") for p in args.paths], ignore_index=True)
+    # ihac+ is ihac with the anchor KL: its rows are named by the fields it sets.
+    runs = pd.concat([load_runs(p, env=args.env, method=m) for p in args.paths for m in ("ihac", "ihac+")],
+                     ignore_index=True)
+    evals = pd.concat([load_evals(p, env=args.env, method=m) for p in args.paths for m in ("ihac", "ihac+")],
+                      ignore_index=True)
     settings = {s: json.loads(s) for s in runs["setting"].unique()}
     varying = sorted(f for f in set().union(*settings.values())
                      if len({json.dumps(c.get(f)) for c in settings.values()}) > 1 and f != "env")
@@ -77,7 +81,20 @@ def main() -> None:
                 row[col] = f"{frame[col].mean():.3f} ± {frame[col].std(ddof=0):.3f}"
         rows.append(row)
     table = pd.DataFrame(rows)
-    print(table.T.to_string(header=False))
+    if not args.markdown:
+        print(table.T.to_string(header=False))
+        return
+    short = lambda v: " ± ".join(f"{float(x):.2f}" for x in v.split(" ± "))  # noqa: E731
+    print("| env | setting | seeds | eval, last 100 it. of phase I | eval, first 500 it. of phase II | eval, 500–1,500 it. after | "
+          "eval, 1,500 it. after to the end | train success, last 50 it. of phase I → first 50 of phase II | "
+          "clip fraction, first 50 it. of phase II | env steps to sustained 0.9 | final test | minutes |")
+    print("| --- " * 12 + "|")
+    for _, r in table.iterrows():
+        train = f"{float(r['train_il_last50'].split(' ± ')[0]):.2f} → {float(r['train_rl_first50'].split(' ± ')[0]):.2f}"
+        print(f"| {r['env']} | {r['setting']} | {r['seeds']} | {short(r['eval_before'])} | {short(r['eval_after_500'])} | "
+              f"{short(r['eval_after_1500'])} | {short(r['eval_late'])} | {train} | "
+              f"{float(r['clip_rl_first50'].split(' ± ')[0]):.3f} | {r['steps_to_sustained_0.9']} | "
+              f"{r['final']} | {r['minutes']} |")
 
 
 if __name__ == "__main__":
