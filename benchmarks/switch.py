@@ -1,8 +1,8 @@
 """IHAC's hand-over from phase I to phase II, per setting, from finished runs (or their
 archived records): the student's evaluated success before and after the switch, training
 success, value loss, clip fraction and policy entropy in windows around it, env steps to a
-*sustained* success of 0.9 (the first evaluation from which the mean of ten consecutive
-evaluations is >= 0.9) and the final test.
+*sustained* success of 0.9 in phase II (the first evaluation after the switch from which the
+mean of ten consecutive evaluations is >= 0.9) and the final test.
 
     python benchmarks/switch.py results/table1-oracle results/switch-kappa0 ... [--env KeyInBox]
 
@@ -24,7 +24,11 @@ from ihac_cli.results import load_evals, load_runs
 SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
 
 
-def sustained(curve: pd.DataFrame, threshold: float = 0.9) -> float:
+def sustained(curve: pd.DataFrame, after: int = 0, threshold: float = 0.9) -> float:
+    """Env steps at the first evaluation after iteration ``after`` (the switch) from which the
+    mean of SUSTAIN consecutive evaluations is >= threshold. Counting only phase II matters: a
+    window inside phase I, or one straddling the switch, can pass before the student falls."""
+    curve = curve[curve["iteration"] > after]
     sr = curve["success_rate"].to_numpy()
     if len(sr) < SUSTAIN:
         return np.nan
@@ -67,7 +71,8 @@ def main() -> None:
                 "value_loss_rl_51_500": run.get("switch_rl_51_500_value_loss"),
                 "clip_rl_first50": run.get("switch_rl_first50_clip_fraction"),
                 "entropy_end_il": run.get("switch_entropy_end_il"),
-                "steps_to_sustained_0.9": sustained(curve), "final": run["final_success_rate"],
+                "entropy_rl_51_500": run.get("switch_rl_51_500_entropy"),
+                "steps_to_sustained_0.9": sustained(curve, switch), "final": run["final_success_rate"],
                 "time_s": run["train_time_s"]})
         frame = pd.DataFrame(per_run).astype(float)
         reached = frame["steps_to_sustained_0.9"].dropna()
@@ -84,16 +89,20 @@ def main() -> None:
     if not args.markdown:
         print(table.T.to_string(header=False))
         return
+    first = lambda v: float(v.split(" ± ")[0])  # noqa: E731
     short = lambda v: " ± ".join(f"{float(x):.2f}" for x in v.split(" ± "))  # noqa: E731
     print("| env | setting | seeds | eval, last 100 it. of phase I | eval, first 500 it. of phase II | eval, 500–1,500 it. after | "
           "eval, 1,500 it. after to the end | train success, last 50 it. of phase I → first 50 of phase II | "
-          "clip fraction, first 50 it. of phase II | env steps to sustained 0.9 | final test | minutes |")
-    print("| --- " * 12 + "|")
+          "value loss, first 50 it. of phase II (51–500) | clip fraction, first 50 it. of phase II | "
+          "entropy at the switch → it. 51–500 | env steps to sustained 0.9 in phase II | final test | minutes |")
+    print("| --- " * 14 + "|")
     for _, r in table.iterrows():
         train = f"{float(r['train_il_last50'].split(' ± ')[0]):.2f} → {float(r['train_rl_first50'].split(' ± ')[0]):.2f}"
         print(f"| {r['env']} | {r['setting']} | {r['seeds']} | {short(r['eval_before'])} | {short(r['eval_after_500'])} | "
               f"{short(r['eval_after_1500'])} | {short(r['eval_late'])} | {train} | "
-              f"{float(r['clip_rl_first50'].split(' ± ')[0]):.3f} | {r['steps_to_sustained_0.9']} | "
+              f"{first(r['value_loss_rl_first50']):.3f} ({first(r['value_loss_rl_51_500']):.3f}) | "
+              f"{first(r['clip_rl_first50']):.3f} | {first(r['entropy_end_il']):.2f} → {first(r['entropy_rl_51_500']):.2f} | "
+              f"{r['steps_to_sustained_0.9']} | "
               f"{r['final']} | {r['minutes']} |")
 
 
