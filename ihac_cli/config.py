@@ -37,12 +37,13 @@ class Switches:
 METHOD_SWITCHES = {
     "ppo": Switches(llm=False, prompt="ihac", sampling="none", il="off", distill=False, critic="v"),
     "ihac": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
-    # IHAC with the anchor KL at the switch (beyond the paper; docs/results.md, "IHAC's hand-over"):
-    # the same switches, and METHOD_DEFAULTS below.
-    "ihac+": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
     "llm4teach": Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v"),
     "llmxhrl": Switches(llm=True, prompt="baseline", sampling="fixed", il="off", distill=False, critic="v"),
 }
+# IHAC with the anchor KL at the switch (beyond the paper; docs/results.md, "IHAC's hand-over"):
+# IHAC's switches, and the config values of method_defaults.
+METHOD_SWITCHES["ihac+"] = METHOD_SWITCHES["ihac"]
+
 
 def method_defaults(method: str, iterations: int, pretrain_fraction: float) -> dict[str, Any]:
     """Config values a method brings beyond its switches (overridable with ``--set``). ihac+:

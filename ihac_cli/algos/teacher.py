@@ -52,12 +52,15 @@ class Teacher:
         self._recent: OrderedDict[bytes, tuple[str, list[str], np.ndarray]] = OrderedDict()
 
     def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
+        offered, _, probs = self._options_text_probs(obs)
+        return offered, probs
+
+    def _options_text_probs(self, obs: np.ndarray) -> tuple[list, str, np.ndarray]:
         offered = self.task.options(obs)
         labels = [o.label for o in offered]
         text = self.task.trans(obs)
         probs = self.gateway.option_distribution(self.task, text, labels, obs=obs, template=self.prompt_task)
-        self._last_text, self._last_labels = text, labels
-        return offered, noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
+        return offered, text, noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
 
     def action_probs(self, obs: np.ndarray) -> np.ndarray:
         """π_LLM(·|s) for one observation, shape (n_actions,)."""
@@ -68,20 +71,17 @@ class Teacher:
             text, labels, dist = known
             self.gateway.recount(self.task, text, labels, template=self.prompt_task)
             return dist.copy()
-        dist = self._action_probs(obs)
-        self._recent[key] = (self._last_text, self._last_labels, dist.copy())
-        if len(self._recent) > RECENT_STATES:
-            self._recent.popitem(last=False)
-        return dist
-
-    def _action_probs(self, obs: np.ndarray) -> np.ndarray:
-        offered, probs = self.option_probs(obs)
+        offered, text, probs = self._options_text_probs(obs)
         dist = np.zeros(self.task.n_actions)
         for option, p in zip(offered, probs):
             if p > 0:  # the ActionNet plans: skip options the teacher gives no weight
                 dist += p * self.task.action_net(option, obs)
         dist = (1 - self.smoothing) * dist + self.smoothing / self.task.n_actions
-        return dist / dist.sum()
+        dist = dist / dist.sum()
+        self._recent[key] = (text, [o.label for o in offered], dist.copy())
+        if len(self._recent) > RECENT_STATES:
+            self._recent.popitem(last=False)
+        return dist
 
     def batch(self, obs: np.ndarray) -> np.ndarray:
         return np.stack([self.action_probs(o) for o in obs]).astype(np.float32)

@@ -119,9 +119,7 @@ class Gateway:
         hit = self._memo.get(memo_key)
         if hit is not None:
             dist, usages = hit
-            for usage in usages:
-                self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens,
-                                   completion_tokens=usage.completion_tokens)
+            self._bill_hit(usages)
             return dist.copy()
         prompt = load_template(task.name, style=style)
         prefix, suffix = prompt.prefix, prompt.suffix(state_text, options)
@@ -155,9 +153,13 @@ class Gateway:
         these arguments (a caller that keeps the answer still makes the query): the same
         entries its own memo hit records, and a query for the oracle."""
         if self.backend is None:
-            self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)
+            self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # as _oracle does
             return
-        for usage in self._memo[(task.name, template or "ihac", state_text, tuple(options))][1]:
+        self._bill_hit(self._memo[(task.name, template or "ihac", state_text, tuple(options))][1])
+
+    def _bill_hit(self, usages: list[Usage]) -> None:
+        """A memoised answer: requested, not sent."""
+        for usage in usages:
             self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
 
     def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
