@@ -384,10 +384,33 @@ def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
         agree = g["agreement_steps"].dropna() if "agreement_steps" in g else []
         rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "epsilon": f"{eps:g}",
                      "setting": setting, "seeds": str(len(g)),
-                     "agreement": _ms(agree, 3) if len(agree) else ("1.000 ± 0.000" if eps == 0 else ""),
+                     "agreement": _ms(agree, 3) if len(agree) else ("1.000 ± 0.000" if _exact(g, eps) else ""),
+                     "wrong_prompts": _wrong_prompts(g, _exact(g, eps)),
                      "final_success_rate": _ms(g["final_success_rate"].dropna()),
                      STEPS_TO: _steps_to_success(g)})
     return rows
+
+
+def _exact(g: pd.DataFrame, eps: float) -> bool:
+    """The noiseless oracle is the expert: its agreement is 1 without measuring it (runs
+    measure it only with noise on)."""
+    return eps == 0 and bool((g["teacher"] == "oracle").all())
+
+
+def _wrong_prompts(g: pd.DataFrame, exact: bool) -> str:
+    """Per seed, how many of the distinct prompts met on the expert's episodes the noisy
+    teacher gets wrong ("1/8, 0/8"): with few distinct prompts the share flipped is lumpy and
+    can differ much from ε."""
+    if not {"agreement_distinct", "distinct_prompts"} <= set(g):
+        return "0" if exact else ""
+    out = []
+    for _, r in g.sort_values("seed").iterrows():
+        if pd.isna(r["distinct_prompts"]):
+            out.append("0" if exact else "?")
+        else:
+            n = int(r["distinct_prompts"])
+            out.append(f"{round((1 - r['agreement_distinct']) * n)}/{n}")
+    return ", ".join(out)
 
 
 def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
@@ -404,8 +427,8 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
     mine = frame[frame["teacher_noise_kind"] == "systematic"].copy()
     if "agreement_steps" not in mine:
         mine["agreement_steps"] = np.nan
-    mine.loc[mine["teacher_noise"] == 0, "agreement_steps"] = mine.loc[mine["teacher_noise"] == 0,
-                                                                        "agreement_steps"].fillna(1.0)
+    exact = (mine["teacher_noise"] == 0) & (mine["teacher"] == "oracle")
+    mine.loc[exact, "agreement_steps"] = mine.loc[exact, "agreement_steps"].fillna(1.0)
     for task, part in mine.groupby("env"):
         fig, axes = plt.subplots(2, 2, figsize=(10, 8))
         for method, g in part.groupby("method"):

@@ -228,7 +228,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     if scalars is not None:
         scalars.close()
     final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
-    agreement = teacher_agreement(cfg, task) if teacher is not None and cfg.teacher_noise else None
+    # With noise, or for a real model in a teacher-quality study (its ε = 0 point is not 1);
+    # the noiseless oracle is the expert.
+    measure = cfg.teacher_noise or (cfg.teacher_noise_kind == "systematic" and cfg.llm_backend != "oracle")
+    agreement = teacher_agreement(cfg, task) if teacher is not None and measure else None
 
     result = {
         "status": "finished",

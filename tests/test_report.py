@@ -283,6 +283,23 @@ def test_the_teacher_quality_curve(tmp_path):
     assert [(r["method"], r["epsilon"]) for r in rows] == [("IHAC", "0"), ("IHAC", "0.5"), ("LLMxHRL", "0"),
                                                            ("LLMxHRL", "0.5")]
     assert rows[1]["agreement"].startswith(f"{noisy['agreement_steps']:.3f}")
+    n = noisy["distinct_prompts"]
+    assert rows[1]["wrong_prompts"] == f"{round((1 - noisy['agreement_distinct']) * n)}/{n}"
+    assert rows[0]["wrong_prompts"] == "0"
+
+
+def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):
+    """Only the noiseless oracle is the expert; a model's ε = 0 point is measured, not assumed."""
+    root = tmp_path / "runs"
+    result = runner.invoke(app, ["train", "--env", "KIB", "--method", "ihac", "--runs-dir", str(root), "--run-name",
+                                 "model", *TINY, "--llm", "answers:smollm2-135m", "--set", "teacher_noise_kind=systematic"])
+    assert result.exit_code == 0, result.output
+    agree = json.loads((root / "model" / "result.json").read_text())["teacher_agreement"]
+    assert agree is not None and agree["agreement_steps"] < 0.9  # the 135M model is poor on KeyInBox
+    done = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert done.exit_code == 0, done.output
+    row = _csv(tmp_path / "out" / "teacher-quality.csv")[0]
+    assert row["agreement"].startswith(f"{agree['agreement_steps']:.3f}") and row["wrong_prompts"] != "0"
     assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
 
 
