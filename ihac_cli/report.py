@@ -386,6 +386,7 @@ def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
                      "setting": setting, "seeds": str(len(g)),
                      "agreement": _ms(agree, 3) if len(agree) else ("1.000 ± 0.000" if _exact(g, eps) else ""),
                      "wrong_prompts": _wrong_prompts(g, _exact(g, eps)),
+                     "flipped_in_training": _flipped(g, eps),
                      "final_success_rate": _ms(g["final_success_rate"].dropna()),
                      STEPS_TO: _steps_to_success(g)})
     return rows
@@ -411,6 +412,18 @@ def _wrong_prompts(g: pd.DataFrame, exact: bool) -> str:
             n = int(r["distinct_prompts"])
             out.append(f"{round((1 - r['agreement_distinct']) * n)}/{n}")
     return ", ".join(out)
+
+
+def _flipped(g: pd.DataFrame, eps: float) -> str:
+    """Per seed, of the distinct prompts the run's teacher met in training, how many the noise
+    made wrong ("1/10"); "0" at ε = 0, blank for runs recorded before this was kept."""
+    if eps == 0:
+        return "0"
+    if not {"noise_prompts_met", "noise_prompts_flipped"} <= set(g):
+        return ""
+    return ", ".join("?" if pd.isna(r["noise_prompts_met"]) else
+                     f"{int(r['noise_prompts_flipped'])}/{int(r['noise_prompts_met'])}"
+                     for _, r in g.sort_values("seed").iterrows())
 
 
 def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:

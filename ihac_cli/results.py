@@ -79,6 +79,7 @@ def run_row(run: Any) -> dict[str, Any]:
             "env_steps": _num(result.get("env_steps")), "train_time_s": _num(result.get("train_time_s")),
             "phase_switch_iteration": _num(result.get("phase_switch_iteration")),
             **{k: _num(v) for k, v in (result.get("teacher_agreement") or {}).items()},
+            **{f"noise_prompts_{k}": _num(v) for k, v in (result.get("noise_prompts") or {}).items()},
             **_switch_columns(result.get("switch") or {}),
             STEPS_TO: reached[0] if reached else math.nan}
 

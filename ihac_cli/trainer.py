@@ -79,6 +79,7 @@ class Progressive:
     best: dict[str, Any] | None = None
     last_eval: dict[str, Any] | None = None
     ledger: dict[str, Any] | None = None  # the LLM ledger's totals so far
+    noise_met: dict[str, bool] | None = None  # systematic noise: prompts met -> made wrong
 
 
 def llm_settings(cfg: TrainConfig) -> LLMSettings:
@@ -137,6 +138,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         prog = Progressive(**ckpt["progress"])
         if teacher is not None and prog.ledger:
             teacher.gateway.ledger.total = LedgerRow(**{k: prog.ledger[k] for k in LedgerRow.__dataclass_fields__})
+        if teacher is not None and teacher.noise_met is not None:
+            # A checkpoint of an older ihac kept no count: report none rather than a partial one.
+            teacher.noise_met = dict(prog.noise_met) if prog.noise_met is not None else None
         # Rows written after the checkpoint are recomputed identically; drop them.
         metrics = [r for r in rundir.read_csv(run_dir / rundir.METRICS) if int(r["iteration"]) <= prog.iteration]
         evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= prog.iteration]
@@ -191,6 +195,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()
+                if teacher.noise_met is not None:
+                    prog.noise_met = dict(teacher.noise_met)
             dt = time.perf_counter() - start
             prog.iteration += 1
             prog.env_steps += stats.steps
@@ -249,6 +255,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "switch": _switch_summary(metrics, n_il),
         # The teacher-noise studies: how often the noisy teacher's top option was the expert's.
         "teacher_agreement": agreement,
+        # Systematic noise: of the distinct prompts the run's teacher met, how many it made wrong.
+        "noise_prompts": ({"met": len(prog.noise_met), "flipped": sum(prog.noise_met.values())}
+                          if prog.noise_met is not None else None),
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,

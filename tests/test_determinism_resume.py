@@ -18,9 +18,11 @@ runner = CliRunner()
 ARGS = ["train", "--env", "SDK", "--seed", "3", "--num-envs", "2", "--quiet",
         "--set", "trajectories_per_iteration=3", "--set", "eval_every=4", "--set", "eval_episodes=2",
         "--set", "checkpoint_every=2", "--set", "final_eval_episodes=5"]
-# IHAC with every opt-in hand-over remedy: the frozen phase-I actor must survive a resume too.
+# IHAC with every opt-in hand-over remedy: the frozen phase-I actor must survive a resume too;
+# and a systematically noisy teacher, whose count of the prompts it made wrong must too.
 IHAC_REMEDIES = ["--method", "ihac", "--llm", "oracle", "--set", "pretrain_fraction=0.2", "--set", "critic_warmup=3",
-                 "--set", "critic_refit_epochs=2", "--set", "anchor_kl_coef=0.5", "--set", "anchor_kl_iterations=20"]
+                 "--set", "critic_refit_epochs=2", "--set", "anchor_kl_coef=0.5", "--set", "anchor_kl_iterations=20",
+                 "--set", "teacher_noise=0.3", "--set", "teacher_noise_kind=systematic"]
 
 # Crafter: pickled envs mid-episode, fixed-length rollouts, IHAC with the oracle.
 CRAFTER = ["--env", "MSP", "--method", "ihac", "--llm", "oracle", "--set", "steps_per_iteration=16",
@@ -84,6 +86,10 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
 
     done = [json.loads((d / "result.json").read_text()) for d in (run, tmp_path / "whole")]
     assert done[0]["final_test"] == done[1]["final_test"] and done[0]["best_test"] == done[1]["best_test"]
+    assert done[0]["noise_prompts"] == done[1]["noise_prompts"]
+    assert done[0]["teacher_agreement"] == done[1]["teacher_agreement"]
+    if "teacher_noise=0.3" in extra:
+        assert done[0]["noise_prompts"]["met"] > 0
 
 
 @pytest.mark.parametrize("errno_name", ["ENOSPC", "EIO"])

@@ -286,6 +286,10 @@ def test_the_teacher_quality_curve(tmp_path):
     n = noisy["distinct_prompts"]
     assert rows[1]["wrong_prompts"] == f"{round((1 - noisy['agreement_distinct']) * n)}/{n}"
     assert rows[0]["wrong_prompts"] == "0"
+    met = json.loads((root / "ihac-0.5" / "result.json").read_text())["noise_prompts"]
+    assert 0 <= met["flipped"] <= met["met"] and met["met"] >= 1
+    assert rows[1]["flipped_in_training"] == f"{met['flipped']}/{met['met']}"
+    assert json.loads((root / "ihac-0" / "result.json").read_text())["noise_prompts"] is None
 
 
 def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):

@@ -50,6 +50,10 @@ class Teacher:
         # skips Trans, options and the ActionNet's plans, which are functions of the state
         # alone; the query is still billed (Gateway.recount).
         self._recent: OrderedDict[bytes, tuple[str, list[str], np.ndarray]] = OrderedDict()
+        # Systematic noise: the distinct prompts met (a hash each) and whether the noise made
+        # them wrong. With few distinct prompts (KeyInBox has 10) the share flipped among
+        # those a run meets is lumpy and can differ much from ε; result.json reports it.
+        self.noise_met: dict[str, bool] | None = {} if noise and noise_kind == "systematic" else None
 
     def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
         offered, _, probs = self._options_text_probs(obs)
@@ -60,7 +64,11 @@ class Teacher:
         labels = [o.label for o in offered]
         text = self.task.trans(obs)
         probs = self.gateway.option_distribution(self.task, text, labels, obs=obs, template=self.prompt_task)
-        return offered, text, noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
+        out = noisy(probs, text, labels, self.noise, self.noise_kind, self.seed)
+        if self.noise_met is not None:
+            key = hashlib.sha256(f"{text}\x00{chr(0).join(labels)}".encode()).hexdigest()[:16]
+            self.noise_met.setdefault(key, int(np.argmax(out)) != int(np.argmax(probs)))
+        return offered, text, out
 
     def action_probs(self, obs: np.ndarray) -> np.ndarray:
         """π_LLM(·|s) for one observation, shape (n_actions,)."""
