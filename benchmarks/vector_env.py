@@ -28,6 +28,7 @@ import numpy as np
 import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
+from ihac_cli.algos.ihac import distill_coef
 from ihac_cli.algos.ppo import PPO, RolloutState
 from ihac_cli.config import resolve_config
 from ihac_cli.envs import get_task
@@ -121,7 +122,7 @@ def measure(kind: str, args: argparse.Namespace) -> dict[str, float]:
     cfg = resolve_config(env=args.env, method=args.method, iterations=args.iterations, seed=0,
                          llm_backend="oracle")
     torch.manual_seed(0)
-    task = get_task(cfg.env)
+    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     probe = task.make_env()
     algo = PPO(cfg, probe.observation_space.shape, task.n_actions, task.max_steps)
     probe.close()
@@ -136,12 +137,12 @@ def measure(kind: str, args: argparse.Namespace) -> dict[str, float]:
     state = RolloutState(obs=obs, ep_return=np.zeros(cfg.num_envs, np.float32),
                          ep_length=np.zeros(cfg.num_envs, np.int64))
     steps, t_collect, t_update, returns = 0, 0.0, 0.0, []
-    for _ in range(args.iterations):
+    for it in range(args.iterations):
         t = time.perf_counter()
         stats = algo.collect(envs, state, teacher, 0.0)
         t_collect += time.perf_counter() - t
         t = time.perf_counter()
-        algo.update(0.0)
+        algo.update(distill_coef(cfg, it))  # LLM4Teach's distillation term; 0 for PPO
         t_update += time.perf_counter() - t
         steps += stats.steps
         returns += stats.returns

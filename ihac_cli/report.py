@@ -402,12 +402,14 @@ def _wrong_prompts(g: pd.DataFrame, exact: bool) -> str:
     """Per seed, how many of the distinct prompts met on the expert's episodes the noisy
     teacher gets wrong ("1/8, 0/8"): with few distinct prompts the share flipped is lumpy and
     can differ much from ε."""
+    if exact:
+        return "0"
     if not {"agreement_distinct", "distinct_prompts"} <= set(g):
-        return "0" if exact else ""
+        return ""
     out = []
     for _, r in g.sort_values("seed").iterrows():
-        if pd.isna(r["distinct_prompts"]):
-            out.append("0" if exact else "?")
+        if pd.isna(r["distinct_prompts"]) or pd.isna(r["agreement_distinct"]):
+            out.append("?")
         else:
             n = int(r["distinct_prompts"])
             out.append(f"{round((1 - r['agreement_distinct']) * n)}/{n}")
@@ -415,8 +417,9 @@ def _wrong_prompts(g: pd.DataFrame, exact: bool) -> str:
 
 
 def _flipped(g: pd.DataFrame, eps: float) -> str:
-    """Per seed, of the distinct prompts the run's teacher met in training, how many the noise
-    made wrong ("1/10"); "0" at ε = 0, blank for runs recorded before this was kept."""
+    """Per seed, of the distinct prompts the run's teacher met in training, on how many the
+    noise changed the top option ("1/10"; for the oracle: made it wrong); "0" at ε = 0, blank
+    for runs recorded before this was kept."""
     if eps == 0:
         return "0"
     if not {"noise_prompts_met", "noise_prompts_flipped"} <= set(g):
@@ -444,12 +447,13 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
     mine.loc[exact, "agreement_steps"] = mine.loc[exact, "agreement_steps"].fillna(1.0)
     for task, part in mine.groupby("env"):
         fig, axes = plt.subplots(2, 2, figsize=(10, 8))
-        for method, g in part.groupby("method"):
+        teachers = part["teacher"].nunique() > 1
+        for (method, teacher), g in part.groupby(["method", "teacher"]):
             stats = g.groupby("teacher_noise").agg(agree=("agreement_steps", "mean"),
                                                    success=("final_success_rate", "mean"),
                                                    success_sd=("final_success_rate", lambda x: np.std(x)),
                                                    steps=(STEPS_TO, "mean"))
-            label = METHOD_LABEL.get(method, method)
+            label = METHOD_LABEL.get(method, method) + (f" ({teacher})" if teachers else "")
             for col, x_name in enumerate(("epsilon", "agreement")):
                 x = stats.index.to_numpy() if x_name == "epsilon" else stats["agree"].to_numpy()
                 axes[0, col].errorbar(x, stats["success"], yerr=stats["success_sd"], marker="o", label=label, capsize=3)

@@ -79,7 +79,7 @@ class Progressive:
     best: dict[str, Any] | None = None
     last_eval: dict[str, Any] | None = None
     ledger: dict[str, Any] | None = None  # the LLM ledger's totals so far
-    noise_met: dict[str, bool] | None = None  # systematic noise: prompts met -> made wrong
+    noise_met: dict[str, bool] | None = None  # systematic noise: prompts met -> top option changed
 
 
 def llm_settings(cfg: TrainConfig) -> LLMSettings:
@@ -151,6 +151,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                              ep_length=np.zeros(cfg.num_envs, np.int64))
 
     def save() -> None:
+        if teacher is not None and teacher.noise_met is not None:
+            prog.noise_met = dict(teacher.noise_met)
         # CSVs first, then the checkpoint: on resume, rows beyond it are simply dropped.
         rundir.atomic_write_csv(run_dir / rundir.METRICS, metrics, METRIC_COLUMNS)
         rundir.atomic_write_csv(run_dir / rundir.EVAL, evals, eval_columns)
@@ -195,8 +197,6 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
             led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()
-                if teacher.noise_met is not None:
-                    prog.noise_met = dict(teacher.noise_met)
             dt = time.perf_counter() - start
             prog.iteration += 1
             prog.env_steps += stats.steps
@@ -237,7 +237,12 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     # With noise, or for a real model in a teacher-quality study (its ε = 0 point is not 1);
     # the noiseless oracle is the expert.
     measure = cfg.teacher_noise or (cfg.teacher_noise_kind == "systematic" and cfg.llm_backend != "oracle")
-    agreement = teacher_agreement(cfg, task) if teacher is not None and measure else None
+    agreement = None
+    if teacher is not None and measure:
+        try:
+            agreement = teacher_agreement(cfg, task)
+        except UserError as exc:  # e.g. an answer set lacking a prompt of the expert's path: the run stands
+            Console(stderr=True).print(f"warning: teacher agreement not measured: {exc}")
 
     result = {
         "status": "finished",
@@ -255,9 +260,9 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         "switch": _switch_summary(metrics, n_il),
         # The teacher-noise studies: how often the noisy teacher's top option was the expert's.
         "teacher_agreement": agreement,
-        # Systematic noise: of the distinct prompts the run's teacher met, how many it made wrong.
-        "noise_prompts": ({"met": len(prog.noise_met), "flipped": sum(prog.noise_met.values())}
-                          if prog.noise_met is not None else None),
+        # Systematic noise: of the distinct prompts the run's teacher met, on how many the noise
+        # changed its top option (for the oracle: made it wrong).
+        "noise_prompts": _noise_prompts(teacher),
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
@@ -291,6 +296,11 @@ def final_tests(cfg: TrainConfig, task: Task, net: ActorCritic, obs_shape: tuple
 #: Windows of iterations around IHAC's switch summarised in result.json: (name, first, last)
 #: relative to the first phase-II iteration (0).
 SWITCH_WINDOWS = (("il_last50", -50, 0), ("rl_first50", 0, 50), ("rl_51_500", 50, 500))
+
+
+def _noise_prompts(teacher: Teacher | None) -> dict[str, int] | None:
+    met = teacher.noise_met if teacher is not None else None
+    return None if met is None else {"met": len(met), "flipped": sum(met.values())}
 
 
 def teacher_agreement(cfg: TrainConfig, task: Task, episodes: int = 20) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 """Same seed and config give identical runs; a run killed with SIGKILL resumes exactly."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -72,6 +73,18 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not (run / "result.json").exists(), "run finished before it could be killed"
+    noisy = "teacher_noise=0.3" in extra
+    if noisy:  # the count of prompts the noise changed is in the checkpoint; an older one has none
+        assert torch.load(run / "checkpoints/latest.pt", weights_only=False)["progress"]["noise_met"]
+        import shutil
+
+        older = tmp_path / "older"
+        shutil.copytree(run, older)
+        ckpt = torch.load(older / "checkpoints/latest.pt", weights_only=False)
+        del ckpt["progress"]["noise_met"]
+        torch.save(ckpt, older / "checkpoints/latest.pt")
+        assert runner.invoke(app, ["train", "--resume", str(older), "--quiet"]).exit_code == 0
+        assert json.loads((older / "result.json").read_text())["noise_prompts"] is None
     resumed = runner.invoke(app, ["train", "--resume", str(run), "--quiet"])
     assert resumed.exit_code == 0, resumed.output
     whole = runner.invoke(app, [*ARGS, *extra, "--iterations", iterations, "--runs-dir", str(tmp_path),
@@ -82,13 +95,11 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     assert killed_rows == _rows(tmp_path / "whole" / "metrics.csv")
     assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
     assert not list(run.rglob("*.tmp"))
-    import json
-
     done = [json.loads((d / "result.json").read_text()) for d in (run, tmp_path / "whole")]
     assert done[0]["final_test"] == done[1]["final_test"] and done[0]["best_test"] == done[1]["best_test"]
     assert done[0]["noise_prompts"] == done[1]["noise_prompts"]
     assert done[0]["teacher_agreement"] == done[1]["teacher_agreement"]
-    if "teacher_noise=0.3" in extra:
+    if noisy:
         assert done[0]["noise_prompts"]["met"] > 0
 
 

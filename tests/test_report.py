@@ -290,6 +290,7 @@ def test_the_teacher_quality_curve(tmp_path):
     assert 0 <= met["flipped"] <= met["met"] and met["met"] >= 1
     assert rows[1]["flipped_in_training"] == f"{met['flipped']}/{met['met']}"
     assert json.loads((root / "ihac-0" / "result.json").read_text())["noise_prompts"] is None
+    assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
 
 
 def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):
@@ -303,8 +304,9 @@ def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):
     done = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
     assert done.exit_code == 0, done.output
     row = _csv(tmp_path / "out" / "teacher-quality.csv")[0]
-    assert row["agreement"].startswith(f"{agree['agreement_steps']:.3f}") and row["wrong_prompts"] != "0"
-    assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
+    n = agree["distinct_prompts"]
+    assert row["agreement"].startswith(f"{agree['agreement_steps']:.3f}")
+    assert row["wrong_prompts"] == f"{round((1 - agree['agreement_distinct']) * n)}/{n}"
 
 
 def test_ihac_against_the_baselines_beside_the_papers_relative_figures():

@@ -50,9 +50,10 @@ class Teacher:
         # skips Trans, options and the ActionNet's plans, which are functions of the state
         # alone; the query is still billed (Gateway.recount).
         self._recent: OrderedDict[bytes, tuple[str, list[str], np.ndarray]] = OrderedDict()
-        # Systematic noise: the distinct prompts met (a hash each) and whether the noise made
-        # them wrong. With few distinct prompts (KeyInBox has 10) the share flipped among
-        # those a run meets is lumpy and can differ much from ε; result.json reports it.
+        # Systematic noise: the distinct prompts met (a hash each) and whether the noise changed
+        # the top option (for the oracle: made it wrong). With few distinct prompts (KeyInBox
+        # has 10) the share flipped among those a run meets is lumpy and can differ much from
+        # ε; result.json reports it.
         self.noise_met: dict[str, bool] | None = {} if noise and noise_kind == "systematic" else None
 
     def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
