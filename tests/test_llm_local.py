@@ -38,6 +38,22 @@ def test_scores_with_and_without_prefix_reuse_agree(backend):
     assert usage.prompt_tokens > 2 * backend.count_tokens(tpl.prefix)
 
 
+def test_running_the_state_once_scores_like_running_it_per_option(backend, monkeypatch):
+    """The two ways of scoring (the state's tokens once, then the options; or state + option
+    per row) agree, and the prefix's cache is intact after either (NetHack's long states take
+    the first way)."""
+    from ihac_cli.llm import local
+
+    tpl = load_template(TASK.name)
+    args = (tpl.prefix, tpl.suffix("Agent sees box, holds nothing.", OPTIONS), OPTIONS)
+    ways = {}
+    for threshold in (10**9, -1, 10**9):
+        monkeypatch.setattr(local, "STATE_ONCE_TOKENS", threshold)
+        ways.setdefault(threshold, []).append(np.concatenate(backend.score(*args)[0]))
+    np.testing.assert_allclose(ways[-1][0], ways[10**9][0], atol=1e-4)
+    np.testing.assert_allclose(ways[10**9][0], ways[10**9][1], atol=1e-5)  # nothing left behind
+
+
 def test_generation_is_reproducible(backend):
     tpl = load_template(TASK.name)
     args = (tpl.prefix, tpl.suffix("Agent sees box, holds nothing.", OPTIONS))

@@ -81,6 +81,12 @@ def _crop_to(cache: Any, length: int) -> None:
         cache.crop(-extra)  # transformers >= 5: a negative count removes that many
 
 
+#: Run the state's part of a prompt once, then the options, when repeating it per option
+#: would cost more token positions than this (a forward call's fixed cost on CPU is about what
+#: ~30-60 positions cost; measured with benchmarks/llm_score.py).
+STATE_ONCE_TOKENS = 64
+
+
 class LocalBackend:
     kind = "local"
 
@@ -149,21 +155,25 @@ class LocalBackend:
     # --- the Backend interface ------------------------------------------------------
     @torch.no_grad()
     def score(self, prefix: str, suffix: str, continuations: list[str]) -> tuple[list[list[float]], Usage]:
-        """One forward pass for all options: row i is (suffix + option i), right-padded, on
-        top of the prefix's cached key/value states repeated once per row. Without reuse the
-        whole prompt is run first (once), then the options. A padded position is never
-        attended to by a real one."""
+        """One forward pass for all options: row i is (head + option i), right-padded, on top
+        of cached key/value states repeated once per row; a padded position is never attended
+        to by a real one. The head is the state's part of the prompt on top of the prefix's
+        cached states, unless running it once first is cheaper: where it is long and the
+        options many (NetHack's "You see" lines: 4x faster), or without prefix reuse (the
+        whole prompt is run once)."""
         with self._lock:
             prefix_ids, suffix_ids = self.prompt_ids(prefix, suffix)
             options = [self._ids(" " + text) for text in continuations]
-            last = None
-            if self.reuse_prefix:
+            k, last = len(options), None
+            state_once = not self.reuse_prefix or (k - 1) * len(suffix_ids) > STATE_ONCE_TOKENS
+            if not state_once:
                 cache, base, head = self._prefix_cache(prefix_ids), len(prefix_ids), suffix_ids
             else:
-                first = self._run(prefix_ids + suffix_ids)
+                first = (self._run(suffix_ids, self._prefix_cache(prefix_ids)) if self.reuse_prefix
+                         else self._run(prefix_ids + suffix_ids))
                 cache, base, head = first.past_key_values, len(prefix_ids) + len(suffix_ids), []
                 last = first.logits[0, -1]
-            k, width = len(options), len(head) + max(len(ids) for ids in options)
+            width = len(head) + max(len(ids) for ids in options)
             batch = torch.zeros((k, width), dtype=torch.long)
             mask = torch.zeros((k, base + width), dtype=torch.long)
             for i, ids in enumerate(options):
@@ -175,7 +185,8 @@ class LocalBackend:
             out = self.lm(batch, attention_mask=mask, use_cache=True, **{_cache_kwarg(type(self.lm)): cache})
             scores = []
             for i, ids in enumerate(options):
-                # Logits at position j predict token j + 1: the option's tokens follow the head.
+                # Logits at position j predict token j + 1: the option's tokens follow the head
+                # (with no head, the prompt's last logits predict the first).
                 if head:
                     logits = out.logits[i, len(head) - 1 : len(head) - 1 + len(ids)]
                 else:
@@ -185,7 +196,7 @@ class LocalBackend:
             if self.reuse_prefix:
                 if k > 1:
                     cache.batch_select_indices(torch.tensor([0]))
-                _crop_to(cache, base)
+                _crop_to(cache, len(prefix_ids))
             # Billed as a server bills it: one scoring prompt per option.
             prompt_tokens = sum(len(prefix_ids) + len(suffix_ids) + len(ids) for ids in options)
             return scores, Usage(prompt_tokens=prompt_tokens)
