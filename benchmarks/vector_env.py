@@ -7,7 +7,8 @@ the teacher where asked) and the real update, on one task's preset:
 3. ``sharded-2``: two worker processes holding half of the envs each (a SyncVectorEnv per
    worker), stepped in parallel while this process waits.
 
-Each variant first steps its envs with random actions (the raw env rate), then collects the
+For the sharded env it also prints how much of the wall time each worker spent stepping (the
+rest is waiting for the round trip). Each variant first steps its envs with random actions (the raw env rate), then collects the
 same rollouts (same seeds, so the same steps); the figures are env steps/s of the raw env, of
 collection, of the PPO update, and of a whole iteration (collect + update).
 Run it on an otherwise idle machine: a worker process only pays when a core is free for it.
@@ -59,16 +60,21 @@ def _merge_infos(parts: list[dict[str, Any]], sizes: list[int]) -> dict[str, Any
 def _worker(conn: Any, env_name: str, n: int) -> None:
     task = get_task(env_name)
     envs = SyncVectorEnv([task.make_env] * n, autoreset_mode=AutoresetMode.SAME_STEP)
+    busy, since = 0.0, time.perf_counter()  # seconds spent stepping, and since when
     while True:
         cmd, arg = conn.recv()
+        start = time.perf_counter()
         if cmd == "reset":
-            conn.send(envs.reset(seed=arg))
+            out = envs.reset(seed=arg)
         elif cmd == "step":
-            conn.send(envs.step(arg))
-        else:
+            out = envs.step(arg)
+        else:  # close: report the share of the wall time this worker was busy
             envs.close()
+            conn.send(busy / (start - since))
             conn.close()
             return
+        busy += time.perf_counter() - start
+        conn.send(out)
 
 
 class ShardedVectorEnv:
@@ -104,8 +110,11 @@ class ShardedVectorEnv:
                 _merge_infos([o[4] for o in outs], self.sizes))
 
     def close(self) -> None:
+        """Stops the workers; ``busy`` holds the share of the wall time each spent stepping."""
+        self.busy = []
         for conn, proc in zip(self.conns, self.procs):
             conn.send(("close", None))
+            self.busy.append(conn.recv())
             proc.join()
 
 
@@ -147,7 +156,8 @@ def measure(kind: str, args: argparse.Namespace) -> dict[str, float]:
         steps += stats.steps
         returns += stats.returns
     envs.close()
-    return {"steps": steps, "raw": raw, "collect": steps / t_collect, "update": steps / t_update,
+    busy = getattr(envs, "busy", None)  # sharded: each worker's busy share of the wall time
+    return {"steps": steps, "busy": busy, "raw": raw, "collect": steps / t_collect, "update": steps / t_update,
             "iteration": steps / (t_collect + t_update), "returns": float(np.sum(returns))}
 
 
@@ -168,6 +178,9 @@ def main() -> None:
     print(f"{'vector env':12}" + "".join(f" {c:>10} {'x sync':>7}" for c in cols))
     for kind, r in rows.items():
         print(f"{kind:12}" + "".join(f" {r[c]:10.0f} {r[c] / base[c]:7.2f}" for c in cols))
+    for kind, r in rows.items():
+        if r["busy"]:
+            print(f"{kind}: workers busy stepping " + ", ".join(f"{b:.0%}" for b in r["busy"]) + " of the wall time")
     same = len({(r["steps"], round(r["returns"], 6)) for r in rows.values()}) == 1
     print("same rollouts in every variant:", same)
     if args.json:

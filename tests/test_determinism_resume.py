@@ -3,6 +3,7 @@
 import csv
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -76,8 +77,6 @@ def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
     noisy = "teacher_noise=0.3" in extra
     if noisy:  # the count of prompts the noise changed is in the checkpoint; an older one has none
         assert torch.load(run / "checkpoints/latest.pt", weights_only=False)["progress"]["noise_met"]
-        import shutil
-
         older = tmp_path / "older"
         shutil.copytree(run, older)
         ckpt = torch.load(older / "checkpoints/latest.pt", weights_only=False)
