@@ -11,6 +11,7 @@ the sensitivity tables.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 from dataclasses import dataclass, field
@@ -179,9 +180,10 @@ def _order(key: Any) -> tuple[str, ...]:
 def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, pd.DataFrame]]:
     """Runs grouped by ``keys`` and, inside a key, by their setting (every config field but the
     seed and bookkeeping), so runs of different lengths or hyperparameters are never averaged
-    together. Returns (key, setting label, runs); the label names the fields in which the
-    setting differs from the key's other settings, apart from the iterations, which the tables
-    show anyway ('' where the key has one setting)."""
+    together. Returns (key, setting label, runs); the label ('' where the key has one setting)
+    is "default" for the setting ``ihac train`` gives the task, method and length, else the
+    fields in which a setting differs from the key's other settings and from the defaults (the
+    iterations and the teacher are columns of their own)."""
     if frame.empty:
         return []
     out = []
@@ -189,12 +191,55 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
     for k, group in groups:
         settings = {s: g for s, g in group.groupby("setting", sort=False)}
         configs = {s: json.loads(s) for s in settings}
-        varying = sorted(f for f in set().union(*configs.values()) - {"iterations"}
+        varying = sorted(f for f in set().union(*configs.values()) - _SHOWN_APART
                          if len({json.dumps(c.get(f)) for c in configs.values()}) > 1)
-        labelled = [(", ".join(f"{f}={configs[s].get(f)}" for f in varying), g) for s, g in settings.items()]
-        for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0])):
+        labelled = [("" if len(settings) == 1 else _setting_label(configs[s], varying), g) for s, g in settings.items()]
+        for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0] != "default", lg[0])):
             out.append((k if isinstance(k, tuple) else (k,), label, g))
     return out
+
+
+#: Fields the tables show in columns of their own, so setting labels leave them out.
+_SHOWN_APART = frozenset({"iterations", "env", "method", "variant", "llm_backend", "llm_model"})
+
+
+def _defaults(config: dict[str, Any]) -> dict[str, Any] | None:
+    """The setting ``ihac train`` gives a run's task, method, variant and length (None where it
+    cannot be built: a config from another version)."""
+    from .config import resolve_config
+    from .results import setting_of
+
+    try:
+        return json.loads(setting_of(dataclasses.asdict(resolve_config(
+            env=config["env"], method=config["method"], iterations=config["iterations"],
+            variant=config.get("variant") or None))))
+    except (UserError, KeyError, TypeError, ValueError):
+        return None
+
+
+def _setting_label(config: dict[str, Any], varying: list[str]) -> str:
+    """"default", or the varying fields where the setting leaves the defaults (all the varying
+    fields where it does so only in fields the key's settings share)."""
+    default = _defaults(config)
+    if default is not None and all(config.get(f) == default.get(f) for f in (set(config) | set(default)) - _SHOWN_APART):
+        return "default"
+    fields = [f for f in varying if default is not None and config.get(f) != default.get(f)] or varying
+    return ", ".join(f"{f}={config.get(f)}" for f in fields)
+
+
+def distinct_runs(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, str]]]:
+    """The runs with one row per experiment and seed: a run repeating another's setting and
+    seed (the same experiment run in two studies) counts once, the first by path. Returns the
+    rows kept and (left-out path, kept path) pairs."""
+    if frame.empty:
+        return frame, []
+    repeated = frame.duplicated(subset=["setting", "seed"], keep="first")
+    first: dict[tuple, str] = {}
+    for key, path in zip(zip(frame["setting"], frame["seed"]), frame["path"]):
+        first.setdefault(key, path)
+    pairs = [(path, first[(setting, seed)]) for path, setting, seed, again
+             in zip(frame["path"], frame["setting"], frame["seed"], repeated) if again]
+    return frame[~repeated], pairs
 
 
 def _metric_row(g: pd.DataFrame, columns: tuple[ReportColumn, ...]) -> dict[str, str]:
@@ -272,7 +317,8 @@ def tokens_table(frame: pd.DataFrame) -> list[dict[str, str]]:
 
 
 def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
-    """IHAC against each LLM-guided baseline, per task x teacher (one setting each): the gain
+    """IHAC against each LLM-guided baseline, per task x teacher (each method's only setting,
+    or its default one where it has several): the gain
     in final success (percentage points, and relative to the baseline) and the share of the
     baseline's requested tokens IHAC saves, beside the paper's relative figures where it gives
     them (NetHack: ``success_rate_gain_vs_<method>``, ``token_saving_vs_<method>``)."""
@@ -282,7 +328,7 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     paper = _paper_frame()
     plain = frame[~frame["sweep_kind"].isin(["ablate", "sensitivity"]) & (frame["variant"].fillna("") == "")]
     for (task, teacher), g in sorted(plain.groupby(["env", "teacher"], sort=False), key=lambda kg: _order(kg[0])):
-        by_method = {m: mg for m, mg in g.groupby("method") if mg["setting"].nunique() == 1}
+        by_method = {m: mg for m, mg in ((m, _one_setting(mg)) for m, mg in g.groupby("method")) if mg is not None}
         if "ihac" not in by_method:
             continue
         ours = by_method["ihac"]
@@ -308,6 +354,14 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
                 "paper_token_saving_%": p.get(f"token_saving_vs_{label}", ""),
             })
     return rows
+
+
+def _one_setting(g: pd.DataFrame) -> pd.DataFrame | None:
+    """A method's runs in one setting: its only one, else its default one (None if neither)."""
+    if g["setting"].nunique() == 1:
+        return g
+    default = [s for s in g["setting"].unique() if _setting_label(json.loads(s), []) == "default"]
+    return g[g["setting"] == default[0]] if default else None
 
 
 def _queries(g: pd.DataFrame) -> float:
@@ -569,9 +623,15 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     build the tables only, for ``--out -``)."""
     found = collect(runs_dir, env, method, sweep)
     frame = runs_frame(found.finished)
-    not_sensitivity = frame[frame["sweep_kind"] != "sensitivity"] if not frame.empty else frame
-    tables = {**results_tables(frame), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
-              "ihac-vs-baselines": relative_table(frame)}
+    # Studies of their own (ablation, sensitivity, teacher quality) keep all their runs; the
+    # results tables and curves count an experiment's seed once wherever it was run.
+    once, repeats = distinct_runs(frame)
+    if repeats:
+        found.notes.append(f"{len(repeats)} run(s) repeat another run's setting and seed and count once in the "
+                           f"results tables and curves (e.g. {repeats[0][0]} repeats {repeats[0][1]})")
+    not_sensitivity = once[once["sweep_kind"] != "sensitivity"] if not once.empty else once
+    tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
+              "ihac-vs-baselines": relative_table(once)}
     for param, rows in sensitivity_tables(frame).items():
         tables[f"sensitivity-{param}"] = rows
     quality = teacher_quality(frame)
@@ -583,7 +643,8 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
         write_table(out_dir, name, rows, tuple(formats))
-    plain = [r for r in found.finished if not _grid_study(r)]
+    kept = set(once["path"]) if not once.empty else set()
+    plain = [r for r in found.finished if not _grid_study(r) and str(r.path) in kept]
     if plain:
         labels = _curve_labels(runs_frame(plain))
         figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], smooth=smooth)

@@ -35,13 +35,19 @@ NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_eve
 #: The success rate whose first crossing measures sample efficiency in the tables.
 SUCCESS_THRESHOLD = 0.9
 STEPS_TO = f"steps_to_{SUCCESS_THRESHOLD:g}"
+#: Fields with no effect while another field has the given value: runs that set them
+#: differently are the same experiment (a noiseless teacher has no noise kind).
+INERT_WHILE = {"teacher_noise_kind": ("teacher_noise", 0.0), "anchor_kl_iterations": ("anchor_kl_coef", 0.0),
+               "aux_epochs": ("aux_every", 0), "aux_value_coef": ("aux_every", 0), "aux_kl_coef": ("aux_every", 0)}
 IDENTITY = ("path", "env", "method", "variant", "seed", "teacher", "sweep_dir", "sweep_kind", "sweep_param",
             "setting")
 
 
 def setting_of(config: dict[str, Any]) -> str:
-    """The experiment a run belongs to: its config without seed and bookkeeping, as JSON."""
-    return json.dumps({k: v for k, v in sorted(config.items()) if k not in NOT_A_SETTING}, sort_keys=True)
+    """The experiment a run belongs to: its config without seed, bookkeeping and fields that
+    have no effect (``INERT_WHILE``), as JSON."""
+    inert = {f for f, (other, value) in INERT_WHILE.items() if other in config and config[other] == value}
+    return json.dumps({k: v for k, v in sorted(config.items()) if k not in NOT_A_SETTING | inert}, sort_keys=True)
 
 
 def _num(value: Any) -> float:

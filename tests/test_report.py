@@ -325,3 +325,27 @@ def test_ihac_against_the_baselines_beside_the_papers_relative_figures():
     assert row["success_gain_points"] == "+10.0" and row["success_gain_relative_%"] == "+14.3"
     assert row["token_saving_%"] == "90.0" and row["query_saving_%"] == "90.0"
     assert row["paper_success_gain_%"] == "14.75" and row["paper_token_saving_%"] == "90"
+
+
+def test_one_experiment_run_in_two_studies_counts_once_and_the_default_is_named(runs, tmp_path):
+    """The same config and seed in two sweep directories (Table 1's run and a study's ε = 0
+    point) is one run of one experiment: a noiseless teacher has no noise kind. The setting
+    ``ihac train`` gives the task, method and length is labelled "default"."""
+    import dataclasses
+    import shutil
+
+    from ihac_cli.config import resolve_config
+
+    default = dataclasses.asdict(resolve_config(env="SimpleDoorKey", method="ihac", iterations=2, llm_backend="oracle"))
+    root = tmp_path / "runs"
+    for study, edit in (("table1", {}), ("quality", {"teacher_noise_kind": "systematic"}), ("switch", {"critic_warmup": 1})):
+        run = root / study / "env=SimpleDoorKey-seed=0"
+        shutil.copytree(runs / "SimpleDoorKey-ihac-seed0", run)
+        meta = json.loads((run / "config.json").read_text())
+        meta["config"] = {**default, **edit}
+        (run / "config.json").write_text(json.dumps(meta))
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert "1 run(s) repeat another run's setting and seed and count once" in " ".join(result.output.split())
+    rows = [(r["setting"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")]
+    assert rows == [("default", "1"), ("critic_warmup=1", "1")]
