@@ -26,7 +26,7 @@ from . import rundir
 from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
-from .results import STEPS_TO, SUCCESS_THRESHOLD, runs_frame
+from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, runs_frame
 
 METHOD_LABEL = {"ihac": "IHAC", "ihac+": "IHAC+", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
@@ -292,7 +292,9 @@ def results_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
             p = paper.loc[(table, task, label)].dropna().to_dict() if (table, task, label) in paper.index else {}
             rows.append({"task": task, "method": label, "teacher": teacher,
                          "iterations": str(g["iterations"].iloc[0]), "setting": setting,
-                         **_metric_row(g, columns),
+                         **_metric_row(g, columns), STEPS_TO: _steps_to_success(g),
+                         ITERATIONS_TO: _steps_to_success(g, ITERATIONS_TO), "teacher_queries": f"{_queries(g):.3g}",
+                         "minutes": _minutes(g),
                          **{f"paper_{c.name}": p.get(c.paper_metric, "") for c in columns},
                          "paper_tokens": p.get("consumed_tokens", "")})
     return out
@@ -368,12 +370,22 @@ def _queries(g: pd.DataFrame) -> float:
     return float(sum(g[c].fillna(0).mean() for c in ("llm_requests", "llm_cache_hits") if c in g))
 
 
-def _steps_to_success(g: pd.DataFrame) -> str:
-    """Mean env steps to the first evaluation at or above the threshold over the seeds that got
-    there, and how many did: '239k (2/3)'; '- (0/3)' when none did."""
-    reached = g[STEPS_TO].dropna()
-    mean = f"{np.mean(reached) / 1000:.0f}k" if len(reached) else "-"
+def _steps_to_success(g: pd.DataFrame, column: str = STEPS_TO) -> str:
+    """Mean env steps (or iterations) to the first evaluation at or above the threshold over the
+    seeds that got there, and how many did: '239k (2/3)', '780 (2/3)'; '- (0/3)' when none did."""
+    reached = g[column].dropna() if column in g else pd.Series(dtype=float)
+    if not len(reached):
+        return f"- (0/{len(g)})"
+    mean = f"{np.mean(reached) / 1000:.0f}k" if column == STEPS_TO else f"{np.mean(reached):.0f}"
     return f"{mean} ({len(reached)}/{len(g)})"
+
+
+def _minutes(g: pd.DataFrame) -> str:
+    """The range of the runs' training wall times in minutes ('6.0–9.0')."""
+    t = g["train_time_s"].dropna() / 60 if "train_time_s" in g else pd.Series(dtype=float)
+    if not len(t):
+        return ""
+    return f"{t.min():.1f}" if len(t) == 1 else f"{t.min():.1f}–{t.max():.1f}"
 
 
 def _study_row(g: pd.DataFrame) -> dict[str, str]:

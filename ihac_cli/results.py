@@ -7,7 +7,8 @@ functions).
   bookkeeping, as JSON), its final figures (``final_<metric>``: the last checkpoint on the
   fixed final test set, or the last evaluation for runs without one), the best checkpoint's
   (``best_<metric>``), the LLM ledger (``llm_<column>``), env steps, training time and env
-  steps to the first evaluation at success ≥ 0.9 (``steps_to_0.9``), and IHAC's switch
+  steps and iterations to the first evaluation at success ≥ 0.9 (``steps_to_0.9``,
+  ``iterations_to_0.9``), and IHAC's switch
   (``switch_<key>``, ``switch_<window>_<metric>``).
 - ``load_evals(path)``: one row per evaluation (the curves): run identity columns plus
   every eval.csv column as a number.
@@ -35,6 +36,7 @@ NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_eve
 #: The success rate whose first crossing measures sample efficiency in the tables.
 SUCCESS_THRESHOLD = 0.9
 STEPS_TO = f"steps_to_{SUCCESS_THRESHOLD:g}"
+ITERATIONS_TO = f"iterations_to_{SUCCESS_THRESHOLD:g}"
 #: Fields with no effect while another field has the given value: runs that set them
 #: differently are the same experiment (a noiseless teacher has no noise kind).
 INERT_WHILE = {"teacher_noise_kind": ("teacher_noise", 0.0), "anchor_kl_iterations": ("anchor_kl_coef", 0.0),
@@ -74,7 +76,7 @@ def run_row(run: Any) -> dict[str, Any]:
     final = {**{k: _num(v) for k, v in run.evals[-1].items()}, **{k: _num(v) for k, v in test.items()}}
     best = {k: _num(v) for k, v in (result.get("best_test") or result.get("best_eval") or {}).items()
             if k != "checkpoint"}
-    reached = [_num(e["env_steps"]) for e in run.evals if _num(e["success_rate"]) >= SUCCESS_THRESHOLD]
+    reached = [e for e in run.evals if _num(e["success_rate"]) >= SUCCESS_THRESHOLD]
     from .envs import get_task
 
     return {**run.config, **_identity(run), "family": get_task(run.config["env"]).family, "table": run.table.name,
@@ -87,7 +89,8 @@ def run_row(run: Any) -> dict[str, Any]:
             **{k: _num(v) for k, v in (result.get("teacher_agreement") or {}).items()},
             **{f"noise_prompts_{k}": _num(v) for k, v in (result.get("noise_prompts") or {}).items()},
             **_switch_columns(result.get("switch") or {}),
-            STEPS_TO: reached[0] if reached else math.nan}
+            STEPS_TO: _num(reached[0]["env_steps"]) if reached else math.nan,
+            ITERATIONS_TO: _num(reached[0].get("iteration")) if reached else math.nan}
 
 
 def _switch_columns(switch: dict[str, Any]) -> dict[str, float]:

@@ -104,7 +104,8 @@ def test_a_family_table_needs_only_its_columns_registered(runs, tmp_path, monkey
     rows = _csv(tmp_path / "extra.csv")
     assert list(rows[0]) == ["task", "method", "teacher", "iterations", "setting", "seeds", "episodes", "avg_success_rate", "test_episodes",
                              "success_se", "avg_steps_success", "tokens_billed",
-                             "tokens_requested", "paper_episodes", "paper_avg_success_rate", "paper_tokens"]
+                             "tokens_requested", "steps_to_0.9", "iterations_to_0.9", "teacher_queries", "minutes",
+                             "paper_episodes", "paper_avg_success_rate", "paper_tokens"]
     assert [r["method"] for r in rows] == ["IHAC", "PPO"] and " ± " in rows[0]["episodes"]
     assert not (tmp_path / "table1.csv").exists()
     assert "episodes" in _csv(tmp_path / "ablation.csv")[0]
@@ -151,12 +152,14 @@ def test_steps_to_success_and_the_ratio_labels():
     from ihac_cli.results import runs_frame
 
     def run(curve):
-        evals = [{"env_steps": str(1000 * (i + 1)), "success_rate": str(v)} for i, v in enumerate(curve)]
+        evals = [{"iteration": str(10 * (i + 1)), "env_steps": str(1000 * (i + 1)), "success_rate": str(v)}
+                 for i, v in enumerate(curve)]
         config = {"env": "SimpleDoorKey", "method": "ppo", "seed": 0, "iterations": 3}
         return Run(Path("x"), config, {}, evals, [], ReportTable("t", STANDARD_COLUMNS))
 
     three = runs_frame([run([0.1, 0.95, 0.5]), run([0.0, 0.0, 0.9]), run([0.2, 0.3, 0.4])])
     assert _steps_to_success(three) == "2k (2/3)"
+    assert _steps_to_success(three, "iterations_to_0.9") == "25 (2/3)"
     assert _steps_to_success(runs_frame([run([0.0])])) == "- (0/1)"
     assert [_swept_label("r", a) for a in (0.25, 0.5, 0.75)] == ["1:3 (alpha=0.25)", "1:1 (alpha=0.5)",
                                                                  "3:1 (alpha=0.75)"]
