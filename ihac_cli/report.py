@@ -613,20 +613,22 @@ def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", 
     return written
 
 
-def _curve_labels(frame: pd.DataFrame) -> dict[str, str]:
+def _curve_labels(frame: pd.DataFrame) -> tuple[dict[str, str], set[str]]:
     """One curve per method × teacher × setting, as the results table's rows (run path ->
     label); the label adds the setting (and the length, where one method ran for several) to
-    the method's name."""
+    the method's name. Also the paths of the runs in a default (or a key's only) setting."""
     experiments = _experiments(frame, ["env", "label"])
     lengths: dict[tuple, set[int]] = {}
     for key, _, g in experiments:
         lengths.setdefault(key, set()).add(int(g["iterations"].iloc[0]))
-    labels = {}
+    labels, default = {}, set()
     for key, setting, g in experiments:
         extra = ([f"{g['iterations'].iloc[0]} it"] if len(lengths[key]) > 1 else []) + ([setting] if setting else [])
         for path in g["path"]:
             labels[path] = key[1] + (f" [{', '.join(extra)}]" if extra else "")
-    return labels
+            if setting in ("", "default"):
+                default.add(path)
+    return labels, default
 
 
 def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: str | None = None,
@@ -658,8 +660,13 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     kept = set(once["path"]) if not once.empty else set()
     plain = [r for r in found.finished if not _grid_study(r) and str(r.path) in kept]
     if plain:
-        labels = _curve_labels(runs_frame(plain))
-        figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], smooth=smooth)
+        # Figure 9: one line per method x teacher at its default (or only) setting; where a
+        # method also ran in other settings, all of them in a figure of their own.
+        labels, default = _curve_labels(runs_frame(plain))
+        main = [r for r in plain if str(r.path) in default]
+        figures += plot_curves(main, out_dir, lambda r: labels[str(r.path)].replace(" [default]", ""), smooth=smooth)
+        if len(main) < len(plain):
+            figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], name="curves-settings", smooth=smooth)
 
     def swept(r: Run) -> str:
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"

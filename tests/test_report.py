@@ -352,3 +352,6 @@ def test_one_experiment_run_in_two_studies_counts_once_and_the_default_is_named(
     assert "1 run(s) repeat another run's setting and seed and count once" in " ".join(result.output.split())
     rows = [(r["setting"], r["seeds"]) for r in _csv(tmp_path / "out" / "table1.csv")]
     assert rows == [("default", "1"), ("critic_warmup=1", "1")]
+    # Figure 9 holds the default setting; every setting gets a figure of its own.
+    for name in ("curves-SimpleDoorKey.png", "curves-settings-SimpleDoorKey.png"):
+        assert (tmp_path / "out" / name).read_bytes().startswith(b"\x89PNG")
