@@ -49,7 +49,18 @@ def setting_of(config: dict[str, Any]) -> str:
     """The experiment a run belongs to: its config without seed, bookkeeping and fields that
     have no effect (``INERT_WHILE``), as JSON."""
     inert = {f for f, (other, value) in INERT_WHILE.items() if other in config and config[other] == value}
+    if not _ppo_on_mixture(config):
+        inert.add("mixture_ratio")
     return json.dumps({k: v for k, v in sorted(config.items()) if k not in NOT_A_SETTING | inert}, sort_keys=True)
+
+
+def _ppo_on_mixture(config: dict[str, Any]) -> bool:
+    """Whether a run's PPO updates see actions from the mixture (LLM×HRL, NP, NP+NS; IHAC's
+    phase I imitates instead, and the others' students act alone)."""
+    from .config import METHOD_SWITCHES, VARIANT_SWITCHES
+
+    sw = VARIANT_SWITCHES.get(config.get("variant") or "") or METHOD_SWITCHES.get(config.get("method"))
+    return sw is None or (sw.sampling != "none" and sw.il == "off")
 
 
 def _num(value: Any) -> float:

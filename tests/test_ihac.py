@@ -85,21 +85,21 @@ def test_llm4teach_distillation_weight_schedule():
     assert distill_coef(resolve_config(method="ihac"), 0) == 0.0
 
 
-def test_guided_actions_store_the_behaviour_log_probability():
+def test_guided_actions_store_the_students_and_the_behaviour_log_probability():
     cfg = dataclasses.replace(TrainConfig(), method="llmxhrl", num_envs=4, encoder="flat").validate()
     algo = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
     obs = np.zeros((4, 2, 2, 4), np.uint8)
     llm = torch.zeros(4, 6)
     llm[:, 3] = 1.0  # the teacher always says action 3
-    actions, logp, _, _ = algo.act(obs, llm, lam=0.5)
+    actions, logp, behaviour, _, _ = algo.act(obs, llm, lam=0.5)
     with torch.no_grad():
         pi = torch.softmax(algo.net(torch.from_numpy(obs))[0], -1)
     mu = mixture(pi, llm, 0.5)
-    assert torch.allclose(logp, torch.log(mu.gather(-1, actions[:, None]).squeeze(-1)))
-    # PPO's first ratio is then π_θ(a)/μ(a), not 1 as the student's own log-prob would give.
-    ratio = torch.exp(torch.log(pi.gather(-1, actions[:, None]).squeeze(-1)) - logp)
-    assert torch.allclose(ratio, pi.gather(-1, actions[:, None]).squeeze(-1) / mu.gather(-1, actions[:, None]).squeeze(-1))
-    assert not torch.allclose(ratio, torch.ones(4))
+    assert torch.allclose(behaviour, torch.log(mu.gather(-1, actions[:, None]).squeeze(-1)))
+    assert torch.allclose(logp, torch.log(pi.gather(-1, actions[:, None]).squeeze(-1)))
+    # Acting alone, the two are one tensor, so PPO's weight π_old/μ is exactly 1.
+    _, alone, same, _, _ = algo.act(obs)
+    assert same is alone
 
 
 def test_phase_two_critic_is_the_phase_one_q_head():

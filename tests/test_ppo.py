@@ -104,3 +104,35 @@ def test_ppg_auxiliary_phase_runs_every_n_iterations_and_keeps_the_policy_close(
     restored = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
     restored.load_state_dict(algo.state_dict())
     assert len(restored.aux_store) == 1 and torch.equal(restored.aux_store[0][0], algo.aux_store[0][0])
+
+
+@pytest.mark.parametrize("mode", ["decoupled", "behaviour"])
+def test_ppo_on_mixture_actions_can_outgrow_the_teacher_only_when_decoupled(mode):
+    """Actions from μ = ½π_θ + ½π_LLM that the teacher rates 0.02 and that pay: decoupled PPO
+    (clip π_θ/π_old, weight min(1, π_old/μ)) makes them likelier; clipping π_θ/μ, as ihac
+    did before 0.4, gives them no gradient at all once π_θ > 1.5·μ's teacher share."""
+    cfg = dataclasses.replace(TrainConfig(), method="llmxhrl", num_envs=4, encoder="flat", normalize_advantages=False,
+                              entropy_coef=0.0, mixture_ratio=mode, epochs=10, minibatch_size=16,
+                              learning_rate=1e-2).validate()
+    algo = PPO(cfg, (2, 2, 4), 6, max_episode_steps=16)
+    obs = np.zeros((4, 2, 2, 4), np.uint8)
+    llm = torch.full((4, 6), 0.98 / 5)
+    llm[:, 2] = 0.02
+    buf = algo.buffer
+    with torch.no_grad():
+        enc = algo.net.encode(torch.from_numpy(obs))
+        pi_before = torch.softmax(algo.net.forward_encoded(enc)[0], -1)[0, 2].item()
+    for _ in range(16):  # every step took action 2, with advantage 1
+        a = torch.full((4,), 2)
+        pi = torch.softmax(algo.net.forward_encoded(enc)[0], -1).detach()
+        mu = 0.5 * pi + 0.5 * llm
+        buf.add(enc, a, torch.log(pi[:, 2]), torch.zeros(4), np.zeros(4), np.zeros(4), torch.log(mu[:, 2]))
+    buf.advantages[:16] = 1.0
+    buf.returns[:16] = 0.0
+    algo.update()
+    with torch.no_grad():
+        pi_after = torch.softmax(algo.net.forward_encoded(enc)[0], -1)[0, 2].item()
+    if mode == "decoupled":
+        assert pi_after > pi_before + 0.01
+    else:
+        assert pi_after == pytest.approx(pi_before, abs=1e-6)

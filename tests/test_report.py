@@ -355,3 +355,22 @@ def test_one_experiment_run_in_two_studies_counts_once_and_the_default_is_named(
     # Figure 9 holds the default setting; every setting gets a figure of its own.
     for name in ("curves-SimpleDoorKey.png", "curves-settings-SimpleDoorKey.png"):
         assert (tmp_path / "out" / name).read_bytes().startswith(b"\x89PNG")
+
+
+def test_runs_before_the_mixture_fix_are_their_own_setting_only_where_it_matters():
+    """A record without ``mixture_ratio`` predates 0.4's fix of PPO under the mixture: it reads
+    (and resumes) as ``behaviour``; that splits it off only for methods whose PPO sees mixture
+    actions."""
+    import dataclasses
+
+    from ihac_cli.config import TrainConfig, resolve_config, with_added_fields
+    from ihac_cli.results import setting_of
+
+    for method, apart in (("llmxhrl", True), ("ppo", False), ("llm4teach", False), ("ihac", False)):
+        new = dataclasses.asdict(resolve_config(method=method))
+        old = {k: v for k, v in new.items() if k != "mixture_ratio"}
+        assert with_added_fields(old)["mixture_ratio"] == "behaviour"
+        assert TrainConfig.from_dict(old).mixture_ratio == "behaviour"
+        assert (setting_of(with_added_fields(old)) != setting_of(new)) == apart
+    base = dataclasses.asdict(resolve_config(method="ihac", variant="Base"))
+    assert setting_of({**base, "mixture_ratio": "behaviour"}) != setting_of(base)

@@ -21,7 +21,8 @@ class RolloutBuffer:
         self.capacity, self.num_envs = capacity, num_envs
         self.obs = torch.zeros((capacity, num_envs, *obs_shape), dtype=torch.uint8)
         self.actions = torch.zeros((capacity, num_envs), dtype=torch.int64)
-        self.logprobs = torch.zeros((capacity, num_envs))
+        self.logprobs = torch.zeros((capacity, num_envs))  # log π_old(a|s): the student's
+        self.behaviour_logprobs = torch.zeros((capacity, num_envs))  # log μ(a|s): whoever acted
         self.values = torch.zeros((capacity, num_envs))
         self.rewards = torch.zeros((capacity, num_envs))
         self.ended = torch.zeros((capacity, num_envs))
@@ -42,13 +43,16 @@ class RolloutBuffer:
         self.size = 0
 
     def add(self, obs: torch.Tensor, actions: torch.Tensor, logprobs: torch.Tensor, values: torch.Tensor,
-            rewards: np.ndarray, ended: np.ndarray) -> None:
+            rewards: np.ndarray, ended: np.ndarray, behaviour_logprobs: torch.Tensor | None = None) -> None:
+        """One step of the N envs; ``behaviour_logprobs`` defaults to ``logprobs`` (the
+        student acted)."""
         if self.size >= self.capacity:
             raise RuntimeError("rollout buffer is full")
         t = self.size
         self.obs[t] = obs
         self.actions[t] = actions
         self.logprobs[t] = logprobs
+        self.behaviour_logprobs[t] = logprobs if behaviour_logprobs is None else behaviour_logprobs
         self.values[t] = values
         self.rewards[t] = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
         self.ended[t] = torch.from_numpy(np.asarray(ended, dtype=np.float32))

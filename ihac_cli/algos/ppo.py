@@ -61,9 +61,12 @@ class EpisodeStats:
 
 class PPO:
     """PPO, optionally guided by a teacher: actions from the mixture μ = (1-λ)π_θ + λπ_LLM
-    (λ = 0: the student acts alone), with log μ(a|s) stored so the PPO ratio is π_θ/μ, the
-    off-policy correction the IHAC authors' code missed (it stored the student's log-prob
-    for guided actions)."""
+    (λ = 0: the student acts alone). Both log π_old(a|s) and log μ(a|s) are stored: the update
+    clips π_θ/π_old and weights each term by min(1, π_old/μ) (decoupled PPO with truncated
+    importance sampling), the off-policy correction the IHAC authors' code missed (it used
+    the student's ratio alone for guided actions). ``mixture_ratio=behaviour`` clips π_θ/μ
+    instead (ihac before 0.4), which caps the student near (1+clip)·μ. With λ = 0 the two
+    are one and the weight is exactly 1."""
 
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
         self.cfg = cfg
@@ -84,14 +87,18 @@ class PPO:
     # --- acting ---------------------------------------------------------------------
     @torch.no_grad()
     def act(self, obs: np.ndarray, llm_probs: torch.Tensor | None = None, lam: float = 0.0):
-        """Sample actions for a batch: (actions, log μ(a|s), values, encoded obs)."""
+        """Sample actions for a batch from μ: (actions, log π_θ(a|s), log μ(a|s), values,
+        encoded obs); the two log-probabilities are the same tensor when the student acts alone."""
         enc = self.net.encode(torch.from_numpy(obs))
         logits, values = self.net.forward_encoded(enc)
         logp_all = torch.log_softmax(logits, dim=-1)
+        behaviour_all = logp_all
         if llm_probs is not None and lam > 0:
-            logp_all = torch.log(mixture(logp_all.exp(), llm_probs, lam))
-        actions = torch.multinomial(logp_all.exp(), 1, generator=self.sampler).squeeze(-1)
-        return actions, logp_all.gather(-1, actions[:, None]).squeeze(-1), values, enc
+            behaviour_all = torch.log(mixture(logp_all.exp(), llm_probs, lam))
+        actions = torch.multinomial(behaviour_all.exp(), 1, generator=self.sampler).squeeze(-1)
+        logp = logp_all.gather(-1, actions[:, None]).squeeze(-1)
+        behaviour = logp if behaviour_all is logp_all else behaviour_all.gather(-1, actions[:, None]).squeeze(-1)
+        return actions, logp, behaviour, values, enc
 
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0) -> EpisodeStats:
@@ -105,7 +112,7 @@ class PPO:
             llm = torch.from_numpy(self._ask_teacher(teacher, state)) if teacher is not None else None
             if with_next and prev_open is not None:
                 buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]
-            actions, logprobs, values, enc = self.act(state.obs, llm, lam)
+            actions, logprobs, behaviour, values, enc = self.act(state.obs, llm, lam)
             next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)
             raw = rewards.copy()
@@ -128,7 +135,7 @@ class PPO:
                     stats.successes.append(bool(final_info["success"][i]))
                 state.ep_return[ended] = 0.0
                 state.ep_length[ended] = 0
-            buf.add(enc, actions, logprobs, values, rewards, ended)
+            buf.add(enc, actions, logprobs, values, rewards, ended, behaviour)
             if llm is not None:
                 buf.llm_probs[buf.size - 1] = llm
             if with_next:
@@ -174,6 +181,12 @@ class PPO:
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
+        behaviour_logp = buf.flat("behaviour_logprobs")
+        if cfg.mixture_ratio == "behaviour":  # before 0.4: the ratio π_θ/μ, no weight
+            old_logp, weight = behaviour_logp, None
+        else:  # min(1, π_old/μ); None where every action was the student's own (weight 1)
+            log_w = old_logp - behaviour_logp
+            weight = log_w.clamp(max=0.0).exp() if bool((log_w != 0).any()) else None
         advantages, returns = buf.flat("advantages"), buf.flat("returns")
         llm_probs = buf.flat("llm_probs") if distill_coef else None
         totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
@@ -186,13 +199,14 @@ class PPO:
                 logp_all = torch.log_softmax(logits, dim=-1)
                 logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
                 entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                log_ratio = logp - old_logp[idx]  # log π_θ/μ: μ is whoever acted
+                log_ratio = logp - old_logp[idx]  # log π_θ/π_old (log π_θ/μ with mixture_ratio=behaviour)
                 ratio = log_ratio.exp()
 
                 adv = advantages[idx]
                 if cfg.normalize_advantages and len(idx) > 1:
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                policy_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip)).mean()
+                surrogate = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
+                policy_loss = (surrogate if weight is None else weight[idx] * surrogate).mean()
 
                 if cfg.clip_value_loss:
                     clipped = old_values[idx] + (values - old_values[idx]).clamp(-cfg.clip, cfg.clip)
