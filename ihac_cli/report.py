@@ -180,8 +180,8 @@ def _order(key: Any) -> tuple[str, ...]:
 def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, pd.DataFrame]]:
     """Runs grouped by ``keys`` and, inside a key, by their setting (every config field but the
     seed and bookkeeping), so runs of different lengths or hyperparameters are never averaged
-    together. Returns (key, setting label, runs); the label ('' where the key has one setting)
-    is "default" for the setting ``ihac train`` gives the task, method and length, else the
+    together. Returns (key, setting label, runs); the label ('' where the key has one setting,
+    apart from ``FLAGGED`` values) is "default" for the setting ``ihac train`` gives the task, method and length, else the
     fields in which a setting differs from the key's other settings and from the defaults (the
     iterations and the teacher are columns of their own)."""
     if frame.empty:
@@ -193,10 +193,20 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
         configs = {s: json.loads(s) for s in settings}
         varying = sorted(f for f in set().union(*configs.values()) - _SHOWN_APART
                          if len({json.dumps(c.get(f)) for c in configs.values()}) > 1)
-        labelled = [("" if len(settings) == 1 else _setting_label(configs[s], varying), g) for s, g in settings.items()]
+        labelled = [(_flagged(configs[s]) if len(settings) == 1 else _setting_label(configs[s], varying), g)
+                    for s, g in settings.items()]
         for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0] != "default", lg[0])):
             out.append((k if isinstance(k, tuple) else (k,), label, g))
     return out
+
+
+#: Values always named in a setting's label, even where a key has one setting: behaviour
+#: superseded by a fix, whose runs must not pass for current ones.
+FLAGGED = {"mixture_ratio": "behaviour"}
+
+
+def _flagged(config: dict[str, Any]) -> str:
+    return ", ".join(f"{f}={v}" for f, v in FLAGGED.items() if config.get(f) == v)
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.
@@ -341,12 +351,14 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
                 continue
             base = by_method[method]
             label = METHOD_LABEL[method]
+            flag = _flagged(json.loads(base["setting"].iloc[0]))
             ihac_ok, base_ok = ours["final_success_rate"].mean(), base["final_success_rate"].mean()
             ihac_tok = ours["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in ours else 0.0
             base_tok = base["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in base else 0.0
             ihac_q, base_q = _queries(ours), _queries(base)
             rows.append({
-                "task": task, "teacher": teacher, "versus": label, "seeds": f"{len(ours)}/{len(base)}",
+                "task": task, "teacher": teacher, "versus": label + (f" ({flag})" if flag else ""),
+                "seeds": f"{len(ours)}/{len(base)}",
                 "success_gain_points": f"{100 * (ihac_ok - base_ok):+.1f}",
                 "success_gain_relative_%": f"{100 * (ihac_ok / base_ok - 1):+.1f}" if base_ok > 0 else "",
                 "token_saving_%": f"{100 * (1 - ihac_tok / base_tok):.1f}" if base_tok > 0 else "",

@@ -364,6 +364,7 @@ def test_runs_before_the_mixture_fix_are_their_own_setting_only_where_it_matters
     import dataclasses
 
     from ihac_cli.config import TrainConfig, resolve_config, with_added_fields
+    from ihac_cli.report import _flagged
     from ihac_cli.results import setting_of
 
     for method, apart in (("llmxhrl", True), ("ppo", False), ("llm4teach", False), ("ihac", False)):
@@ -372,5 +373,7 @@ def test_runs_before_the_mixture_fix_are_their_own_setting_only_where_it_matters
         assert with_added_fields(old)["mixture_ratio"] == "behaviour"
         assert TrainConfig.from_dict(old).mixture_ratio == "behaviour"
         assert (setting_of(with_added_fields(old)) != setting_of(new)) == apart
+        # and its rows say so, even where it is the key's only setting
+        assert _flagged(json.loads(setting_of(with_added_fields(old)))) == ("mixture_ratio=behaviour" if apart else "")
     base = dataclasses.asdict(resolve_config(method="ihac", variant="Base"))
     assert setting_of({**base, "mixture_ratio": "behaviour"}) != setting_of(base)
