@@ -241,7 +241,7 @@ class TrainConfig:
         unknown = sorted(set(data) - known)
         if unknown:
             raise UserError(f"config has unknown keys {unknown}; it was written by another version of ihac")
-        return cls(**with_added_fields(data))
+        return cls(**data)
 
 
 #: Fields added since ihac 0.1 whose defaults are what earlier versions did: a run recorded

@@ -22,7 +22,7 @@ from typing import Any
 
 import torch
 
-from .config import TrainConfig
+from .config import TrainConfig, with_added_fields
 from .errors import UserError
 
 CONFIG, METRICS, EVAL, RESULT = "config.json", "metrics.csv", "eval.csv", "result.json"
@@ -160,6 +160,7 @@ def load_run_config(run_dir: Path) -> TrainConfig:
         raise UserError(f"{run_dir} is not a run directory (no {CONFIG}); pass a directory made by 'ihac train'")
     try:
         data = json.loads(path.read_text())
-        return TrainConfig.from_dict(data["config"]).validate()
+        # A record from an older version: added fields at the values that reproduce it.
+        return TrainConfig.from_dict(with_added_fields(data["config"])).validate()
     except (ValueError, KeyError, TypeError, AttributeError) as exc:  # not JSON, not UTF-8, not a config
         raise UserError(f"{path} is corrupt ({exc.__class__.__name__}); the run cannot be used") from None

@@ -8,7 +8,7 @@ import torch
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from ihac_cli.algos.buffer import RolloutBuffer
-from ihac_cli.algos.ppo import PPO, RolloutState
+from ihac_cli.algos.ppo import PPO, RolloutState, mixture_weight
 from ihac_cli.config import TrainConfig
 
 from .toy_envs import AlwaysTruncated, ContextBandit
@@ -136,3 +136,11 @@ def test_ppo_on_mixture_actions_can_outgrow_the_teacher_only_when_decoupled(mode
         assert pi_after > pi_before + 0.01
     else:
         assert pi_after == pytest.approx(pi_before, abs=1e-6)
+
+
+def test_the_mixture_weight_is_pi_old_over_mu_truncated_at_one():
+    pi_old = torch.tensor([0.1, 0.6, 0.3])
+    mu = 0.5 * pi_old + 0.5 * torch.tensor([0.9, 0.1, 0.3])  # favoured by the teacher, by the student, by both
+    w = mixture_weight(torch.log(pi_old), torch.log(mu))
+    assert w.tolist() == pytest.approx([0.1 / 0.5, 1.0, 1.0])
+    assert mixture_weight(torch.log(pi_old), torch.log(pi_old)) is None  # the student acted alone

@@ -367,13 +367,31 @@ def test_runs_before_the_mixture_fix_are_their_own_setting_only_where_it_matters
     from ihac_cli.report import _flagged
     from ihac_cli.results import setting_of
 
-    for method, apart in (("llmxhrl", True), ("ppo", False), ("llm4teach", False), ("ihac", False)):
-        new = dataclasses.asdict(resolve_config(method=method))
+    cases = [({"method": m}, m == "llmxhrl") for m in ("llmxhrl", "ppo", "llm4teach", "ihac", "ihac+")]
+    cases += [({"method": "ihac", "variant": v}, v in ("Base", "NP", "NP+NS"))
+              for v in ("Base", "NP", "NP+NS", "NP+NS+IL", "NP+NS+IL+TV")]
+    for given, apart in cases:
+        new = dataclasses.asdict(resolve_config(**given))
         old = {k: v for k, v in new.items() if k != "mixture_ratio"}
         assert with_added_fields(old)["mixture_ratio"] == "behaviour"
-        assert TrainConfig.from_dict(old).mixture_ratio == "behaviour"
+        assert TrainConfig.from_dict(new).mixture_ratio == "decoupled"
         assert (setting_of(with_added_fields(old)) != setting_of(new)) == apart
         # and its rows say so, even where it is the key's only setting
         assert _flagged(json.loads(setting_of(with_added_fields(old)))) == ("mixture_ratio=behaviour" if apart else "")
-    base = dataclasses.asdict(resolve_config(method="ihac", variant="Base"))
-    assert setting_of({**base, "mixture_ratio": "behaviour"}) != setting_of(base)
+
+
+def test_a_run_recorded_before_the_mixture_fix_resumes_with_its_objective(tmp_path):
+    import dataclasses
+
+    from ihac_cli import rundir
+    from ihac_cli.config import resolve_config
+
+    for method, expected in (("llmxhrl", "behaviour"), ("llmxhrl", None)):
+        cfg = resolve_config(method=method, iterations=2)
+        run = rundir.create_run_dir(tmp_path, f"{method}-{expected}", cfg)
+        meta = json.loads((run / "config.json").read_text())
+        if expected:
+            del meta["config"]["mixture_ratio"]  # as ihac before 0.4 wrote it
+        (run / "config.json").write_text(json.dumps(meta))
+        assert rundir.load_run_config(run).mixture_ratio == (expected or "decoupled")
+    assert dataclasses.asdict(cfg)["mixture_ratio"] == "decoupled"

@@ -29,6 +29,14 @@ def mixture(pi_theta: torch.Tensor, pi_llm: torch.Tensor, lam: float) -> torch.T
     return (1.0 - lam) * pi_theta + lam * pi_llm
 
 
+def mixture_weight(old_logp: torch.Tensor, behaviour_logp: torch.Tensor) -> torch.Tensor | None:
+    """Decoupled PPO's importance weight min(1, π_old(a|s)/μ(a|s)) per step (truncated as
+    IMPALA's ρ̄ = 1); None where every action was the student's own (all weights exactly 1).
+    Advantages and value targets stay those of μ's trajectories, uncorrected."""
+    log_w = old_logp - behaviour_logp
+    return log_w.clamp(max=0.0).exp() if bool((log_w != 0).any()) else None
+
+
 @dataclass
 class RolloutState:
     """What carries over between rollouts: the current observations and unfinished episodes."""
@@ -184,9 +192,8 @@ class PPO:
         behaviour_logp = buf.flat("behaviour_logprobs")
         if cfg.mixture_ratio == "behaviour":  # before 0.4: the ratio π_θ/μ, no weight
             old_logp, weight = behaviour_logp, None
-        else:  # min(1, π_old/μ); None where every action was the student's own (weight 1)
-            log_w = old_logp - behaviour_logp
-            weight = log_w.clamp(max=0.0).exp() if bool((log_w != 0).any()) else None
+        else:
+            weight = mixture_weight(old_logp, behaviour_logp)
         advantages, returns = buf.flat("advantages"), buf.flat("returns")
         llm_probs = buf.flat("llm_probs") if distill_coef else None
         totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
