@@ -124,11 +124,11 @@ class TrainConfig:
     ks_init: float = 10.0  # LLM4Teach distillation weight, decreasing linearly ...
     ks_step: float = 0.005  # ... by this much per iteration ...
     ks_min: float = 0.1  # ... down to this
-    # PPO on actions sampled from the mixture μ (LLM×HRL, NP, NP+NS): decoupled = clip π_θ/π_old
-    # and weight the term by min(1, π_old/μ) (truncated importance sampling, as IMPALA's ρ̄ = 1);
-    # behaviour = clip π_θ/μ, what ihac did before 0.4, whose clip stops the student's
-    # gradient once π_θ(a) > (1+clip)·μ(a), i.e. at 1.5x the teacher's probability with λ = 0.5.
-    mixture_ratio: str = "decoupled"
+    # PPO on actions sampled from the mixture μ (LLM×HRL, NP, NP+NS): behaviour = clip π_θ/μ
+    # (DESIGN §2; a trust region around μ, which also keeps the student near the teacher);
+    # decoupled = clip π_θ/π_old, weighted by min(1, π_old/μ) (the mixture's policy gradient);
+    # student = clip π_θ/π_old, unweighted (the IHAC authors' code). docs/manual.md compares them.
+    mixture_ratio: str = "behaviour"
     teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
     teacher_noise: float = 0.0  # noise in the teacher's option distribution (the teacher-noise studies) ...
     teacher_noise_kind: str = "uniform"  # ... uniform (mixed in) | systematic (confidently wrong on a share of prompts)
@@ -196,8 +196,8 @@ class TrainConfig:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
         if self.llm_backend not in ("local", "openai", "oracle") and not self.llm_backend.startswith("answers:"):
             raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle, answers:FILE")
-        if self.mixture_ratio not in ("decoupled", "behaviour"):
-            raise UserError(f"mixture_ratio must be decoupled or behaviour; got {self.mixture_ratio!r}")
+        if self.mixture_ratio not in ("student", "decoupled", "behaviour"):
+            raise UserError(f"mixture_ratio must be student, decoupled or behaviour; got {self.mixture_ratio!r}")
         if self.llm_on_miss not in ("error", "uniform", "ask:local", "ask:openai"):
             raise UserError(f"llm_on_miss must be error, uniform, ask:local or ask:openai; got {self.llm_on_miss!r}")
         if self.teacher_noise_kind not in ("uniform", "systematic"):
@@ -250,21 +250,13 @@ class TrainConfig:
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
                 "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",
-                "aux_value_coef", "aux_kl_coef")
-
-
-#: Fields added with a default that changes what earlier versions did: a run recorded without
-#: them is read at the value that reproduces its version (0.4 fixed PPO under the mixture).
-LEGACY_VALUES = {"mixture_ratio": "behaviour"}
+                "aux_value_coef", "aux_kl_coef", "mixture_ratio")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:
-    """A recorded config with the fields added since it was written set to their defaults, or
-    to the value that reproduces the version that wrote it (``LEGACY_VALUES``)."""
+    """A recorded config with the fields added since it was written set to their defaults."""
     defaults = TrainConfig()
-    added = {name: getattr(defaults, name) for name in ADDED_FIELDS if name not in config}
-    added.update({name: value for name, value in LEGACY_VALUES.items() if name not in config})
-    return {**added, **config}
+    return {**{name: getattr(defaults, name) for name in ADDED_FIELDS if name not in config}, **config}
 
 
 # Columns of paper-hparams.csv (family, phase, name) -> TrainConfig field.

@@ -200,13 +200,15 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
     return out
 
 
-#: Values always named in a setting's label, even where a key has one setting: behaviour
-#: superseded by a fix, whose runs must not pass for current ones.
-FLAGGED = {"mixture_ratio": "behaviour"}
+#: Fields named in a setting's label wherever they leave their default, even where a key has
+#: one setting: they change what a method is, so its rows must not pass for the default's.
+FLAGGED = ("mixture_ratio",)
 
 
 def _flagged(config: dict[str, Any]) -> str:
-    return ", ".join(f"{f}={v}" for f, v in FLAGGED.items() if config.get(f) == v)
+    from .config import TrainConfig
+
+    return ", ".join(f"{f}={config[f]}" for f in FLAGGED if f in config and config[f] != getattr(TrainConfig, f))
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.

@@ -106,11 +106,12 @@ def test_ppg_auxiliary_phase_runs_every_n_iterations_and_keeps_the_policy_close(
     assert len(restored.aux_store) == 1 and torch.equal(restored.aux_store[0][0], algo.aux_store[0][0])
 
 
-@pytest.mark.parametrize("mode", ["decoupled", "behaviour"])
-def test_ppo_on_mixture_actions_can_outgrow_the_teacher_only_when_decoupled(mode):
-    """Actions from μ = ½π_θ + ½π_LLM that the teacher rates 0.02 and that pay: decoupled PPO
-    (clip π_θ/π_old, weight min(1, π_old/μ)) makes them likelier; clipping π_θ/μ, as ihac
-    did before 0.4, gives them no gradient at all once π_θ > 1.5·μ's teacher share."""
+@pytest.mark.parametrize("mode", ["decoupled", "student", "behaviour"])
+def test_ppo_on_mixture_actions_the_student_outgrows_the_teacher_unless_clipped_at_mu(mode):
+    """Actions from μ = ½π_θ + ½π_LLM that the teacher rates 0.02 and that pay: clipping
+    π_θ/π_old (decoupled, student) makes them likelier; clipping π_θ/μ (behaviour, the
+    default) gives them no gradient once π_θ > 1.5·the teacher's probability, a trust region
+    around μ that keeps the student near its teacher."""
     cfg = dataclasses.replace(TrainConfig(), method="llmxhrl", num_envs=4, encoder="flat", normalize_advantages=False,
                               entropy_coef=0.0, mixture_ratio=mode, epochs=10, minibatch_size=16,
                               learning_rate=1e-2).validate()
@@ -132,7 +133,7 @@ def test_ppo_on_mixture_actions_can_outgrow_the_teacher_only_when_decoupled(mode
     algo.update()
     with torch.no_grad():
         pi_after = torch.softmax(algo.net.forward_encoded(enc)[0], -1)[0, 2].item()
-    if mode == "decoupled":
+    if mode != "behaviour":
         assert pi_after > pi_before + 0.01
     else:
         assert pi_after == pytest.approx(pi_before, abs=1e-6)

@@ -357,41 +357,30 @@ def test_one_experiment_run_in_two_studies_counts_once_and_the_default_is_named(
         assert (tmp_path / "out" / name).read_bytes().startswith(b"\x89PNG")
 
 
-def test_runs_before_the_mixture_fix_are_their_own_setting_only_where_it_matters():
-    """A record without ``mixture_ratio`` predates 0.4's fix of PPO under the mixture: it reads
-    (and resumes) as ``behaviour``; that splits it off only for methods whose PPO sees mixture
-    actions."""
+def test_the_mixture_surrogate_is_a_setting_only_where_ppo_sees_mixture_actions(tmp_path):
+    """``mixture_ratio`` matters for LLM×HRL, Base, NP and NP+NS only; records written before it
+    existed read at its default (what those versions did); a run at another value is named so
+    even as a key's only setting."""
     import dataclasses
 
-    from ihac_cli.config import TrainConfig, resolve_config, with_added_fields
+    from ihac_cli import rundir
+    from ihac_cli.config import resolve_config, with_added_fields
     from ihac_cli.report import _flagged
     from ihac_cli.results import setting_of
 
     cases = [({"method": m}, m == "llmxhrl") for m in ("llmxhrl", "ppo", "llm4teach", "ihac", "ihac+")]
     cases += [({"method": "ihac", "variant": v}, v in ("Base", "NP", "NP+NS"))
               for v in ("Base", "NP", "NP+NS", "NP+NS+IL", "NP+NS+IL+TV")]
-    for given, apart in cases:
-        new = dataclasses.asdict(resolve_config(**given))
-        old = {k: v for k, v in new.items() if k != "mixture_ratio"}
-        assert with_added_fields(old)["mixture_ratio"] == "behaviour"
-        assert TrainConfig.from_dict(new).mixture_ratio == "decoupled"
-        assert (setting_of(with_added_fields(old)) != setting_of(new)) == apart
-        # and its rows say so, even where it is the key's only setting
-        assert _flagged(json.loads(setting_of(with_added_fields(old)))) == ("mixture_ratio=behaviour" if apart else "")
+    for given, matters in cases:
+        default = dataclasses.asdict(resolve_config(**given))
+        other = {**default, "mixture_ratio": "decoupled"}
+        assert (setting_of(other) != setting_of(default)) == matters, given
+        assert _flagged(json.loads(setting_of(other))) == ("mixture_ratio=decoupled" if matters else "")
+        old = {k: v for k, v in default.items() if k != "mixture_ratio"}
+        assert setting_of(with_added_fields(old)) == setting_of(default)
+    run = rundir.create_run_dir(tmp_path, "old", resolve_config(method="llmxhrl", iterations=2))
+    meta = json.loads((run / "config.json").read_text())
+    del meta["config"]["mixture_ratio"]  # as ihac before 0.4 wrote it
+    (run / "config.json").write_text(json.dumps(meta))
+    assert rundir.load_run_config(run).mixture_ratio == "behaviour"
 
-
-def test_a_run_recorded_before_the_mixture_fix_resumes_with_its_objective(tmp_path):
-    import dataclasses
-
-    from ihac_cli import rundir
-    from ihac_cli.config import resolve_config
-
-    for method, expected in (("llmxhrl", "behaviour"), ("llmxhrl", None)):
-        cfg = resolve_config(method=method, iterations=2)
-        run = rundir.create_run_dir(tmp_path, f"{method}-{expected}", cfg)
-        meta = json.loads((run / "config.json").read_text())
-        if expected:
-            del meta["config"]["mixture_ratio"]  # as ihac before 0.4 wrote it
-        (run / "config.json").write_text(json.dumps(meta))
-        assert rundir.load_run_config(run).mixture_ratio == (expected or "decoupled")
-    assert dataclasses.asdict(cfg)["mixture_ratio"] == "decoupled"

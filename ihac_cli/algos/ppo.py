@@ -69,12 +69,12 @@ class EpisodeStats:
 
 class PPO:
     """PPO, optionally guided by a teacher: actions from the mixture μ = (1-λ)π_θ + λπ_LLM
-    (λ = 0: the student acts alone). Both log π_old(a|s) and log μ(a|s) are stored: the update
-    clips π_θ/π_old and weights each term by min(1, π_old/μ) (decoupled PPO with truncated
-    importance sampling), the off-policy correction the IHAC authors' code missed (it used
-    the student's ratio alone for guided actions). ``mixture_ratio=behaviour`` clips π_θ/μ
-    instead (ihac before 0.4), which caps the student near (1+clip)·μ. With λ = 0 the two
-    are one and the weight is exactly 1."""
+    (λ = 0: the student acts alone). Each step stores log π_old(a|s) (the student's) and
+    log μ(a|s) (whoever acted). ``mixture_ratio`` picks the surrogate for mixture actions:
+    ``behaviour`` clips π_θ/μ (DESIGN §2's off-policy correction; a trust region around μ),
+    ``decoupled`` clips π_θ/π_old and weights by min(1, π_old/μ) (the mixture's policy
+    gradient), ``student`` clips π_θ/π_old unweighted (the IHAC authors' code). With λ = 0
+    all three are one computation."""
 
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
         self.cfg = cfg
@@ -190,10 +190,12 @@ class PPO:
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
         behaviour_logp = buf.flat("behaviour_logprobs")
-        if cfg.mixture_ratio == "behaviour":  # before 0.4: the ratio π_θ/μ, no weight
+        if cfg.mixture_ratio == "behaviour":  # the ratio π_θ/μ, no weight
             old_logp, weight = behaviour_logp, None
-        else:
+        elif cfg.mixture_ratio == "decoupled":
             weight = mixture_weight(old_logp, behaviour_logp)
+        else:  # student: every action as if the student's own (the IHAC authors' LLM×HRL)
+            weight = None
         advantages, returns = buf.flat("advantages"), buf.flat("returns")
         llm_probs = buf.flat("llm_probs") if distill_coef else None
         totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
@@ -206,7 +208,7 @@ class PPO:
                 logp_all = torch.log_softmax(logits, dim=-1)
                 logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
                 entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                log_ratio = logp - old_logp[idx]  # log π_θ/π_old (log π_θ/μ with mixture_ratio=behaviour)
+                log_ratio = logp - old_logp[idx]  # log π_θ/μ (behaviour) or log π_θ/π_old
                 ratio = log_ratio.exp()
 
                 adv = advantages[idx]
