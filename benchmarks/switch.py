@@ -19,6 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ihac_cli.config import TrainConfig
+from ihac_cli.report import distinct_runs
 from ihac_cli.results import load_evals, load_runs
 
 SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
@@ -48,10 +49,14 @@ def main() -> None:
                      ignore_index=True)
     evals = pd.concat([load_evals(p, env=args.env, method=m) for p in args.paths for m in ("ihac", "ihac+")],
                       ignore_index=True)
-    settings = {s: json.loads(s) for s in runs["setting"].unique()}
+    # The same experiment and seed in two studies (Table 1's run and a study's ε = 0 point) once.
+    runs, _ = distinct_runs(runs)
+    defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)
+    # A field absent from a setting has no effect there (results.INERT_WHILE): read it as its default.
+    settings = {s: {f: getattr(defaults, f, None) for f in ("teacher_noise_kind", "anchor_kl_iterations")}
+                | json.loads(s) for s in runs["setting"].unique()}
     varying = sorted(f for f in set().union(*settings.values())
                      if len({json.dumps(c.get(f)) for c in settings.values()}) > 1 and f != "env")
-    defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)
     rows = []
     for (env, setting), group in runs.groupby(["env", "setting"], sort=True):
         label = ", ".join(f"{f}={settings[setting].get(f)}" for f in varying
