@@ -20,7 +20,7 @@ import pandas as pd
 
 from ihac_cli.config import TrainConfig
 from ihac_cli.report import distinct_runs
-from ihac_cli.results import load_evals, load_runs
+from ihac_cli.results import INERT_WHILE, load_evals, load_runs
 
 SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
 
@@ -53,8 +53,7 @@ def main() -> None:
     runs, _ = distinct_runs(runs)
     defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)
     # A field absent from a setting has no effect there (results.INERT_WHILE): read it as its default.
-    settings = {s: {f: getattr(defaults, f, None) for f in ("teacher_noise_kind", "anchor_kl_iterations")}
-                | json.loads(s) for s in runs["setting"].unique()}
+    settings = {s: {f: getattr(defaults, f, None) for f in INERT_WHILE} | json.loads(s) for s in runs["setting"].unique()}
     varying = sorted(f for f in set().union(*settings.values())
                      if len({json.dumps(c.get(f)) for c in settings.values()}) > 1 and f != "env")
     rows = []

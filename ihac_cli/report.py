@@ -229,11 +229,16 @@ def _defaults(config: dict[str, Any]) -> dict[str, Any] | None:
         return None
 
 
+def _is_default(config: dict[str, Any], default: dict[str, Any] | None) -> bool:
+    return default is not None and all(config.get(f) == default.get(f)
+                                       for f in (set(config) | set(default)) - _SHOWN_APART)
+
+
 def _setting_label(config: dict[str, Any], varying: list[str]) -> str:
     """"default", or the varying fields where the setting leaves the defaults (all the varying
     fields where it does so only in fields the key's settings share)."""
     default = _defaults(config)
-    if default is not None and all(config.get(f) == default.get(f) for f in (set(config) | set(default)) - _SHOWN_APART):
+    if _is_default(config, default):
         return "default"
     fields = [f for f in varying if default is not None and config.get(f) != default.get(f)] or varying
     return ", ".join(f"{f}={config.get(f)}" for f in fields)
@@ -246,12 +251,8 @@ def distinct_runs(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, st
     if frame.empty:
         return frame, []
     repeated = frame.duplicated(subset=["setting", "seed"], keep="first")
-    first: dict[tuple, str] = {}
-    for key, path in zip(zip(frame["setting"], frame["seed"]), frame["path"]):
-        first.setdefault(key, path)
-    pairs = [(path, first[(setting, seed)]) for path, setting, seed, again
-             in zip(frame["path"], frame["setting"], frame["seed"], repeated) if again]
-    return frame[~repeated], pairs
+    first = frame.groupby(["setting", "seed"], sort=False)["path"].transform("first")
+    return frame[~repeated], list(zip(frame["path"][repeated], first[repeated]))
 
 
 def _metric_row(g: pd.DataFrame, columns: tuple[ReportColumn, ...]) -> dict[str, str]:
@@ -376,7 +377,7 @@ def _one_setting(g: pd.DataFrame) -> pd.DataFrame | None:
     """A method's runs in one setting: its only one, else its default one (None if neither)."""
     if g["setting"].nunique() == 1:
         return g
-    default = [s for s in g["setting"].unique() if _setting_label(json.loads(s), []) == "default"]
+    default = [s for s in g["setting"].unique() if _is_default(json.loads(s), _defaults(json.loads(s)))]
     return g[g["setting"] == default[0]] if default else None
 
 

@@ -157,12 +157,12 @@ def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[str, 
     from .trainer import train
 
     try:
-        cfg = TrainConfig.from_dict(cfg_dict).validate()
         run_dir = Path(sweep_dir) / name
         resume = status(run_dir) == "partial"
         if resume:  # continue as recorded: a run begun by an older version keeps its behaviour
             cfg = rundir.load_run_config(run_dir)
         else:
+            cfg = TrainConfig.from_dict(cfg_dict).validate()
             rundir.create_run_dir(Path(sweep_dir), name, cfg)
         train(cfg, run_dir, resume=resume, progress=False)
         return name, "finished"
