@@ -12,8 +12,8 @@ unseen ones.
 from __future__ import annotations
 
 import functools
-from collections import deque
 
+import numba
 import numpy as np
 from crafter import constants
 
@@ -78,19 +78,31 @@ def _passable(ids: np.ndarray) -> np.ndarray:
 
 def _bfs(ids: np.ndarray, start: tuple[int, int]) -> np.ndarray:
     """Steps from ``start`` to every cell over passable cells (-1: unreachable)."""
-    w, h = ids.shape
-    free = _passable(ids)
+    return _bfs_kernel(_passable(ids), int(start[0]), int(start[1]))
+
+
+@numba.njit(cache=True)
+def _bfs_kernel(free: np.ndarray, sx: int, sy: int) -> np.ndarray:
+    # Compiled: the guided methods plan at every step, and a Python BFS over the 64x64 map
+    # was half of an LLM4Teach iteration. Distances do not depend on the visiting order.
+    w, h = free.shape
     dist = np.full((w, h), -1, dtype=np.int32)
-    dist[start] = 0
-    queue = deque([start])
-    while queue:
-        x, y = queue.popleft()
+    qx = np.empty(w * h, dtype=np.int32)
+    qy = np.empty(w * h, dtype=np.int32)
+    dist[sx, sy] = 0
+    qx[0], qy[0] = sx, sy
+    head, tail = 0, 1
+    while head < tail:
+        x, y = qx[head], qy[head]
+        head += 1
         d = dist[x, y] + 1
-        for dx, dy in FACINGS:
-            nx, ny = x + dx, y + dy
+        for k in range(4):
+            nx = x + (-1, 1, 0, 0)[k]
+            ny = y + (0, 0, -1, 1)[k]
             if 0 <= nx < w and 0 <= ny < h and dist[nx, ny] < 0 and free[nx, ny]:
                 dist[nx, ny] = d
-                queue.append((nx, ny))
+                qx[tail], qy[tail] = nx, ny
+                tail += 1
     return dist
 
 
