@@ -239,6 +239,35 @@ def _check_expert(episodes):
     assert stats["collect_wood"] >= stats["place_table"] >= stats["make_wood_pickaxe"] >= stats["collect_stone"]
 
 
+def _reference_bfs(free, start):
+    """The plain breadth-first search the compiled one must agree with."""
+    w, h = free.shape
+    dist = np.full((w, h), -1, dtype=np.int32)
+    dist[start] = 0
+    frontier, d = [start], 0
+    while frontier:
+        d += 1
+        nxt = []
+        for x, y in frontier:
+            for nx, ny in ((x - 1, y), (x + 1, y), (x, y - 1), (x, y + 1)):
+                if 0 <= nx < w and 0 <= ny < h and dist[nx, ny] < 0 and free[nx, ny]:
+                    dist[nx, ny] = d
+                    nxt.append((nx, ny))
+        frontier = nxt
+    return dist
+
+
+def test_path_distances_match_a_plain_breadth_first_search():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        ids = rng.integers(0, 20, (64, 64)).astype(np.uint8)
+        ids[rng.random((64, 64)) < rng.random()] = 0  # unseen cells count as passable
+        start = (int(rng.integers(64)), int(rng.integers(64)))
+        dist = skills._bfs(ids, start)
+        assert dist.dtype == np.int32
+        np.testing.assert_array_equal(dist, _reference_bfs(skills._passable(ids), start))
+
+
 def test_expert_makes_a_stone_pickaxe_in_90_percent_of_seeded_episodes():
     _check_expert(25)
 
