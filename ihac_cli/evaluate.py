@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from .envs import Task
+from .errors import env_calls
 
 #: Seeds eval_seed + [0, FINAL_RANGE) hold the final test set; periodic evaluations draw from
 #: eval_seed + [FINAL_RANGE, HELD_OUT_RANGE).
@@ -70,10 +71,13 @@ def run_episodes(task: Task, choose: Callable[[np.ndarray], int], episodes: int 
     lengths, returns, successes, outcomes = [], [], [], []
     try:
         for s in seeds:
-            obs, _ = env.reset(seed=s)
+            with env_calls():
+                obs, _ = env.reset(seed=s)
             total, steps, done, info = 0.0, 0, False, {}
             while not done:
-                obs, reward, terminated, truncated, info = env.step(choose(obs))
+                action = choose(obs)
+                with env_calls():
+                    obs, reward, terminated, truncated, info = env.step(action)
                 total += float(reward)
                 steps += 1
                 done = terminated or truncated
@@ -103,7 +107,11 @@ def evaluate_policy(task: Task, net: torch.nn.Module, seeds: Sequence[int], dete
 
         def start(j: int) -> None:
             k = next(queue, None)
-            slots[j] = None if k is None else (k, envs[j].reset(seed=seeds[k])[0])
+            if k is None:
+                slots[j] = None
+                return
+            with env_calls():
+                slots[j] = (k, envs[j].reset(seed=seeds[k])[0])
 
         for j in range(len(envs)):
             start(j)
@@ -116,7 +124,8 @@ def evaluate_policy(task: Task, net: torch.nn.Module, seeds: Sequence[int], dete
                 actions = torch.multinomial(torch.softmax(logits, -1), 1, generator=gen).squeeze(-1)
             for j, action in zip(live, actions.tolist()):
                 k = slots[j][0]
-                obs, reward, terminated, truncated, info = envs[j].step(action)
+                with env_calls():
+                    obs, reward, terminated, truncated, info = envs[j].step(action)
                 lengths[k] += 1
                 returns[k] += float(reward)
                 if terminated or truncated:

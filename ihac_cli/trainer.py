@@ -8,6 +8,8 @@ produces exactly the rows the uninterrupted run would have produced.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +34,7 @@ from .algos.ppo import PPO, RolloutState
 from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task
-from .errors import UserError
+from .errors import EnvFailure, UserError, env_calls
 from .evaluate import HELD_OUT_RANGE, evaluate_policy, final_seeds, periodic_seeds
 from .llm.cache import default_cache_dir
 from .llm.gateway import Gateway, LLMSettings
@@ -104,6 +106,17 @@ def _better(new: dict[str, float], old: dict[str, Any] | None) -> bool:
     return (new["success_rate"], new["avg_return"]) > (old["success_rate"], old["avg_return"])
 
 
+
+@contextmanager
+def _resumable(run_dir: Path) -> Iterator[None]:
+    """An env that fails mid-run ends it as one line that says how to go on: everything up
+    to the last checkpoint is on disk, and --resume recomputes the rest identically."""
+    try:
+        yield
+    except EnvFailure as exc:
+        raise EnvFailure(f"{exc}; the run directory is intact: continue with 'ihac train --resume {run_dir}'") from exc
+
+
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run (or continue) training in ``run_dir``; returns the contents of result.json."""
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
@@ -146,7 +159,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
         evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= prog.iteration]
     else:
         envs = make_vector_env(task, cfg.num_envs)
-        obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs, (cfg.eval_seed, cfg.eval_seed + HELD_OUT_RANGE)))
+        with _resumable(run_dir), env_calls():
+            obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs, (cfg.eval_seed, cfg.eval_seed + HELD_OUT_RANGE)))
         state = RolloutState(obs=obs, ep_return=np.zeros(cfg.num_envs, np.float32),
                              ep_length=np.zeros(cfg.num_envs, np.int64))
 
@@ -170,7 +184,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     bar = _progress_bar(progress)
     task_id = bar.add_task(f"{cfg.env} {cfg.method} seed {cfg.seed}", total=cfg.iterations, completed=prog.iteration,
                            status="")
-    with bar:
+    with bar, _resumable(run_dir):
         n_il = cfg.il_iterations()
         while prog.iteration < cfg.iterations:
             start = time.perf_counter()
@@ -233,7 +247,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     envs.close()
     if scalars is not None:
         scalars.close()
-    final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
+    with _resumable(run_dir):
+        final_test, best_test = final_tests(cfg, task, algo.net, obs_shape, run_dir, prog)
     # With noise, or for a real model in a teacher-quality study (its ε = 0 point is not 1);
     # the noiseless oracle is the expert.
     measure = cfg.teacher_noise or (cfg.teacher_noise_kind == "systematic" and cfg.llm_backend != "oracle")

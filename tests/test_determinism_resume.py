@@ -1,6 +1,7 @@
 """Same seed and config give identical runs; a run killed with SIGKILL resumes exactly."""
 
 import csv
+import importlib
 import json
 import os
 import shutil
@@ -134,6 +135,52 @@ def test_a_full_disk_mid_run_is_one_line_and_the_run_resumes_exactly(tmp_path, m
     assert whole.exit_code == 0
     assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
     assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
+
+
+def _resolve(path: str):
+    try:
+        return importlib.import_module(path)
+    except ModuleNotFoundError:
+        module, _, attr = path.rpartition(".")
+        return getattr(importlib.import_module(module), attr)
+
+
+# The real upstream call that fails: a MiniGrid step, a NetHack game's step, a Crafter world
+# that fails to generate (at a reset: an episode's autoreset, an evaluation or the final test).
+FAULTS = [([], "minigrid.minigrid_env.MiniGridEnv", "step"),
+          (NETHACK, "minihack.envs.room.MiniHackRoom", "step"),
+          (CRAFTER, "crafter.worldgen", "generate_world")]
+
+
+@pytest.mark.parametrize("extra, where, name", FAULTS, ids=["minigrid", "nethack", "crafter-worldgen"])
+def test_an_env_failing_mid_run_is_one_line_and_the_run_resumes_exactly(tmp_path, monkeypatch, extra, where, name):
+    owner = _resolve(where)
+    real, calls = getattr(owner, name), {"n": 0, "fail_at": 0}
+
+    def failing(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == calls["fail_at"]:
+            raise RuntimeError("the game process died")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(owner, name, failing)
+    args = [*ARGS, *extra, "--iterations", "12", "--runs-dir", str(tmp_path)]
+    whole = runner.invoke(app, [*args, "--run-name", "whole"])
+    assert whole.exit_code == 0, whole.output
+    calls["n"], calls["fail_at"] = 0, calls["n"] * 6 // 10  # 60% of the way through the run's calls
+    died = runner.invoke(app, [*args, "--run-name", "failed"])
+    run = tmp_path / "failed"
+    errors = [line for line in died.output.splitlines() if line.startswith("error:")]
+    assert died.exit_code == 2 and len(errors) == 1, died.output
+    assert "RuntimeError: the game process died" in errors[0] and f"ihac train --resume {run}" in errors[0]
+    assert "Traceback" not in died.output
+    assert (run / "config.json").exists() and (run / "metrics.csv").exists() and not (run / "result.json").exists()
+    calls["fail_at"] = 0
+    assert runner.invoke(app, ["train", "--resume", str(run), "--quiet"]).exit_code == 0
+    assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
+    assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
+    done = [json.loads((d / "result.json").read_text()) for d in (run, tmp_path / "whole")]
+    assert done[0]["final_test"] == done[1]["final_test"]
 
 
 def _soak(tmp_path, kills: int, iterations: int, seed: int = 0) -> None:

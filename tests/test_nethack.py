@@ -12,7 +12,7 @@ from ihac_cli.algos.networks import ActorCritic
 from ihac_cli.config import resolve_config
 from ihac_cli.envs import get_task
 from ihac_cli.envs.nethack.skills import read
-from ihac_cli.errors import UserError
+from ihac_cli.errors import EnvFailure, UserError
 from ihac_cli.evaluate import expert_chooser, run_episodes
 
 LC, MON = get_task("LavaCross"), get_task("Monster")
@@ -155,7 +155,7 @@ def test_a_failing_nethack_process_is_one_clear_error(monkeypatch):
         raise RuntimeError("NetHack process died")
 
     monkeypatch.setattr(env.unwrapped._nle, "step", dead)
-    with pytest.raises(UserError, match="NetHack failed mid-episode .*--resume") as info:
+    with pytest.raises(EnvFailure, match="NetHack failed mid-episode .*RuntimeError: NetHack process died") as info:
         env.step(0)
     assert "\n" not in str(info.value)
 

@@ -20,6 +20,7 @@ import torch
 from torch import nn
 
 from ..config import TrainConfig
+from ..errors import env_calls
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
 
@@ -121,7 +122,8 @@ class PPO:
             if with_next and prev_open is not None:
                 buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]
             actions, logprobs, behaviour, values, enc = self.act(state.obs, llm, lam)
-            next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
+            with env_calls():
+                next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)
             raw = rewards.copy()
             ended = terminated | truncated

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from ...errors import UserError
+from ...errors import EnvFailure, UserError
 from . import layout
 
 OBS_KEYS = ("glyphs", "blstats", "message", "inv_strs", "inv_letters")
@@ -103,9 +103,8 @@ class NetHackEnv(gym.Env):
             raise RuntimeError("step() outside an episode; call reset() first")
         try:
             obs, reward, done, _, info = self._nle.step(action)
-        except Exception as exc:  # the game process failed: one line, the run can --resume
-            raise UserError(f"NetHack failed mid-episode ({exc.__class__.__name__}: {exc}); the run directory "
-                            "is intact: continue with 'ihac train --resume RUN_DIR'") from None
+        except Exception as exc:  # the game failed: one line (the trainer says how to resume)
+            raise EnvFailure(f"NetHack failed mid-episode ({exc.__class__.__name__}: {exc})") from exc
         self._actions.append(action)
         self._done = bool(done)
         status = int(info.get("end_status", 0))
@@ -122,8 +121,11 @@ class NetHackEnv(gym.Env):
 
     # --- seeding and replay -------------------------------------------------------------
     def _start(self, core: int, disp: int, lgen: int) -> None:
-        self._nle.seed(core, disp, False, lgen)
-        obs, _ = self._nle.reset()
+        try:
+            self._nle.seed(core, disp, False, lgen)
+            obs, _ = self._nle.reset()
+        except Exception as exc:
+            raise EnvFailure(f"NetHack failed to start a game ({exc.__class__.__name__}: {exc})") from exc
         self._seeds, self._actions, self._done = (core, disp, lgen), [], False
         self._last = layout.pack(obs, self._buf).copy()
 
