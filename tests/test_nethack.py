@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 from ihac_cli.algos.networks import ActorCritic
 from ihac_cli.config import resolve_config
 from ihac_cli.envs import get_task
+from ihac_cli.envs.nethack import language
 from ihac_cli.envs.nethack.skills import read
 from ihac_cli.errors import EnvFailure, UserError
 from ihac_cli.evaluate import expert_chooser, run_episodes
@@ -107,6 +108,47 @@ def test_trans_matches_the_hand_checked_lavacross_start():
     see = [line for line in lines if line.startswith("You see")]
     words = ["very near" if " very near " in s else "far" if " far " in s else "near" for s in see]
     assert words == sorted(words, key=["far", "near", "very near"].index)  # farthest first, as the paper
+
+
+def test_trans_matches_the_hand_checked_monster_start():
+    env = MON.make_env()
+    obs, _ = env.reset(seed=0)
+    # Seed 0: the rogue at (40, 15) in the lit 10x10 room; sewer rats at (39, 8) (1 west, 7
+    # north: Chebyshev 7, far; -8.1 degrees: north) and (38, 9) (2 west, 6 north: far; -18.4
+    # degrees: north northwest), a lichen at (34, 10) (6 west, 5 north: far; -50.2 degrees:
+    # northwest), the stairs at (41, 12) (1 east, 3 north: near; 18.4 degrees: north northeast).
+    lines = MON.trans(obs).strip(".").strip('"').split('", "')
+    assert lines[1:] == [
+        "You have a +0 short sword (weapon in hand)", "You have 15 +0 daggers (alternate weapon; not wielded)",
+        "You have an uncursed +1 leather armor (being worn)", "You have an uncursed potion of sickness",
+        "You have an uncursed lock pick", "You have an empty uncursed sack",
+        "HP: 12/12", "Hunger: Not Hungry", "Condition: None",
+        # farthest first, then clockwise from north; one name in two directions is one line
+        "You see a sewer rat far north and north northwest", "You see a lichen far northwest",
+        "You see a stairs down near north northeast"]
+
+
+@pytest.mark.parametrize("d, word", [(1, "adjacent"), (2, "very near"), (3, "near"), (5, "near"), (6, "far"),
+                                     (19, "far"), (20, "very far"), (70, "very far")])
+def test_distance_words_follow_the_wrappers_thresholds(d, word):
+    assert language.distance_word(d) == word
+
+
+@pytest.mark.parametrize("dx, dy, name", [(0, -1, "north"), (1, -1, "northeast"), (1, 0, "east"), (1, 1, "southeast"),
+                                          (0, 1, "south"), (-1, 1, "southwest"), (-1, 0, "west"),
+                                          (-1, -1, "northwest"), (1, -3, "north northeast"), (2, -1, "east northeast"),
+                                          (3, 1, "east southeast"), (1, 2, "south southeast"),
+                                          (-1, 3, "south southwest"), (-3, 1, "west southwest"),
+                                          (-2, -1, "west northwest"), (-1, -2, "north northwest"),
+                                          (-1, -7, "north"), (8, 3, "east southeast")])
+def test_sixteen_point_directions_clockwise_from_north(dx, dy, name):
+    assert language.DIRECTIONS[language.direction(dx, dy)] == name
+
+
+def test_several_directions_join_as_the_wrapper_writes_them():
+    assert language.join(["north"]) == "north"
+    assert language.join(["north", "east"]) == "north and east"
+    assert language.join(["north", "east", "south"]) == "north, east, and south"
 
 
 def test_drinking_is_q_then_the_letter_at_the_prompt_and_then_the_agent_floats():
