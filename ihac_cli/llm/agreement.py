@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from ..envs import Task
+from ..errors import env_calls
 from ..evaluate import run_episodes
 from .gateway import Gateway
 
@@ -35,7 +36,8 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
     steps = agree_steps = 0
     expert_mass = 0.0  # probability the teacher gives the expert's option: what mixture sampling follows
     for k in range(episodes):
-        obs, _ = env.reset(seed=seed + k)
+        with env_calls():
+            obs, _ = env.reset(seed=seed + k)
         done = False
         while not done:
             offered, dist = teacher_distribution(gateway, task, obs, template, noise)
@@ -46,7 +48,8 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
             agree_steps += same
             expert_mass += float(dist[offered.index(expert)]) if expert in offered else 0.0
             action = int(np.argmax(task.action_net(expert, obs)))
-            obs, _, terminated, truncated, _ = env.step(action)
+            with env_calls():
+                obs, _, terminated, truncated, _ = env.step(action)
             done = terminated or truncated
     env.close()
 
