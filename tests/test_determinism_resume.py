@@ -185,23 +185,36 @@ def test_an_env_failing_mid_run_is_one_line_and_the_run_resumes_exactly(tmp_path
 
 def _soak(tmp_path, kills: int, iterations: int, seed: int = 0) -> None:
     """Kill `ihac train` with SIGKILL at `kills` random moments (during checkpoints and CSV
-    writes too: the moments are uniform in time), resuming after each; the result must equal
-    the uninterrupted run row for row."""
+    writes too), resuming after each; the result must equal the uninterrupted run row for row.
+
+    The moments are drawn in progress, not wall time: kill k waits until metrics.csv holds a
+    random number of rows, then a random fraction of a second more. A wall-clock draw let a fast
+    machine finish the run before the second kill."""
     import random
 
     rng = random.Random(seed)
     run = tmp_path / "soaked"
     cmd = [sys.executable, "-m", "ihac_cli.cli", *ARGS, "--iterations", str(iterations), "--runs-dir", str(tmp_path),
            "--run-name", "soaked"]
+    targets = sorted(rng.sample(range(1, int(iterations * 0.8)), kills))
+
+    def rows_written() -> int:
+        try:
+            return max((run / "metrics.csv").read_bytes().count(b"\n") - 1, 0)
+        except FileNotFoundError:
+            return 0
+
     survived = 0
-    for k in range(kills):
+    for k, target in enumerate(targets):
         proc = subprocess.Popen(cmd if k == 0 else [sys.executable, "-m", "ihac_cli.cli", "train", "--resume",
                                                     str(run), "--quiet"],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        # Let it start (imports take ~2 s) and make some progress, then kill it anywhere.
-        time.sleep(2.0 + rng.uniform(0.0, 1.5))
+        deadline = time.monotonic() + 120.0
+        while rows_written() < target and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        time.sleep(rng.uniform(0.0, 0.05))  # land anywhere in an iteration: a checkpoint, a CSV write
         if proc.poll() is not None:
-            break  # it finished before this kill
+            break  # it finished (or failed) before this kill
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
         survived += 1
@@ -210,7 +223,7 @@ def _soak(tmp_path, kills: int, iterations: int, seed: int = 0) -> None:
     assert finishing.exit_code == 0, finishing.output
     whole = runner.invoke(app, [*ARGS, "--iterations", str(iterations), "--runs-dir", str(tmp_path), "--run-name", "whole"])
     assert whole.exit_code == 0
-    assert survived >= min(kills, 2), "the run finished before it could be killed"
+    assert survived == kills, "the run finished before it could be killed"
     assert _rows(run / "metrics.csv") == _rows(tmp_path / "whole" / "metrics.csv")
     assert _rows(run / "eval.csv") == _rows(tmp_path / "whole" / "eval.csv")
     assert not list(run.rglob("*.tmp"))
