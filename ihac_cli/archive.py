@@ -30,7 +30,7 @@ def archive(runs_dir: Path, out_dir: Path) -> tuple[list[Path], list[Path]]:
         dest = out_dir / run.relative_to(runs_dir)
         files = [(run / name, dest / name) for name in RECORDS]
         sweep = run.parent / "sweep.json"
-        if sweep.exists() and run.parent != runs_dir:
+        if sweep.exists():  # also when runs_dir is the sweep itself: the grid comes along
             files.append((sweep, dest.parent / "sweep.json"))
         for src, dst in files:
             data = src.read_bytes()

@@ -210,6 +210,10 @@ def test_archived_records_regenerate_the_same_tables(runs, tmp_path):
     assert "in progress, not archived" in done.output
     assert not list(archive.rglob("*.pt")) and not list(archive.rglob("metrics.csv"))
     assert (archive / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").exists()
+    # Archiving the sweep directory itself brings its grid too (it did not: a study lost it).
+    one = tmp_path / "results" / "one-sweep"
+    assert runner.invoke(cli, ["archive", str(runs / "sweeps" / "ablate-SimpleDoorKey"), "--out", str(one)]).exit_code == 0
+    assert (one / "sweep.json").read_bytes() == (runs / "sweeps" / "ablate-SimpleDoorKey" / "sweep.json").read_bytes()
     for src, name in ((runs, "a"), (archive, "b")):
         assert runner.invoke(cli, ["report", "--runs", str(src), "--out", str(tmp_path / name)]).exit_code == 0
     for table in ("table1", "ablation", "sensitivity-p", "tokens"):
