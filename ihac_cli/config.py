@@ -90,6 +90,7 @@ class TrainConfig:
     max_grad_norm: float = 0.5
     normalize_advantages: bool = True
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
+    network: str = ""  # a task's named network preset (Crafter: impala = encoder, hidden, aux_every as the paper's)
     encoder: str = "ego"  # input to the MLPs: ego (agent-centred) | flat memory map; a family's own (algos/networks.py)
     reward: str = ""  # the env's reward: "" = the task's default; another the task offers (Crafter: upstream)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
@@ -205,6 +206,10 @@ class TrainConfig:
         if self.llm_mode not in ("", "score", "sample", "choice"):
             raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
         task = get_task(self.env)
+        if self.network and self.network not in task.networks:
+            offered = ", ".join(task.networks) or "none"
+            raise UserError(f"network {self.network!r} is not a preset of {task.name} (offered: {offered}); "
+                            "set encoder and hidden instead")
         if self.encoder not in ENCODERS or self.encoder not in task.encoders:
             raise UserError(f"encoder {self.encoder!r} does not fit {task.name}'s observations; "
                             f"valid: {', '.join(task.encoders)}")
@@ -250,7 +255,7 @@ class TrainConfig:
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
                 "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",
-                "aux_value_coef", "aux_kl_coef", "mixture_ratio")
+                "aux_value_coef", "aux_kl_coef", "mixture_ratio", "network")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:
@@ -346,7 +351,8 @@ def resolve_config(**explicit: Any) -> TrainConfig:
     """Build the config for a new run from explicit values (None means 'not given')."""
     given = {k: v for k, v in explicit.items() if v is not None}
     task = get_task(given.get("env", TrainConfig.env))
-    values = {**family_preset(task.family), **task.preset_overrides, **given}
+    network = task.networks.get(given.get("network", ""), {})  # an unknown name fails in validate()
+    values = {**family_preset(task.family), **task.preset_overrides, **network, **given}
     base = dataclasses.replace(TrainConfig(), **values)
     values = {**method_defaults(base.method, base.iterations, base.pretrain_fraction), **values}
     values["env"] = task.name

@@ -301,7 +301,11 @@ def test_preset_follows_tables_6_and_7():
 
 
 def test_the_papers_impala_network_reads_the_pixels_the_task_then_renders():
-    cfg = resolve_config(env="MSP", encoder="impala", hidden=1024, aux_every=8)
+    cfg = resolve_config(env="MSP", network="impala")  # the preset: pixels, 1024 hidden units, PPG
+    assert (cfg.encoder, cfg.hidden, cfg.aux_every) == ("impala", 1024, 8)
+    assert resolve_config(env="MSP", network="impala", hidden=512).hidden == 512  # explicit values win
+    with pytest.raises(UserError, match="not a preset of SimpleDoorKey"):
+        resolve_config(env="SDK", network="impala")
     task = MSP.configured(cfg.reward, cfg.encoder)
     env = task.make_env()
     obs, _ = env.reset(seed=0)
@@ -310,5 +314,76 @@ def test_the_papers_impala_network_reads_the_pixels_the_task_then_renders():
     net = ActorCritic(obs.shape, 17, cfg.hidden, "impala")
     logits, value = net(torch.from_numpy(np.stack([obs, obs])))
     assert logits.shape == (2, 17) and value.shape == (2,)
-    assert [m.out_channels for m in net.enc.cnn if isinstance(m, torch.nn.Conv2d)] == [64, 128, 128]
+    # Moon et al.'s ImpalaCNN: 64, 128, 128 channels; GroupNorm(1) before every convolution but
+    # the very first and after every pooling; fan-in init (each output unit's weights of norm
+    # 1 in the first convolutions, 1.4 in the dense layer, whose input is layer-normed).
+    stacks = list(net.enc.cnn)
+    assert [st.firstconv.layer.out_channels for st in stacks] == [64, 128, 128]
+    assert isinstance(stacks[0].firstconv.norm, torch.nn.Identity) and stacks[0].firstconv.layer.bias is not None
+    assert all(isinstance(st.firstconv.norm, torch.nn.GroupNorm) for st in stacks[1:])
+    assert sum(isinstance(m, torch.nn.GroupNorm) for m in net.enc.modules()) == 2 + 3 + 3 * 4
+    first = stacks[0].firstconv.layer.weight.detach()
+    assert torch.allclose(first.flatten(1).norm(dim=1), torch.ones(64), atol=1e-5)
+    dense = net.enc.dense
+    assert dense.norm.normalized_shape == (128 * 8 * 8,) and net.enc.out_norm.normalized_shape == (256,)
+    assert torch.allclose(dense.layer.weight.detach().norm(dim=1), torch.full((256,), 1.4), atol=1e-4)
     assert (cfg.aux_epochs, cfg.aux_value_coef, cfg.aux_kl_coef) == (6, 1.0, 1.0)  # Table 6
+
+
+def _synthetic(grass: list[tuple[int, int]], pos: tuple[int, int], facing: int, wood: int = 1,
+               table: tuple[int, int] | None = None) -> np.ndarray:
+    """A symbolic observation of a fully seen world of stone with ``grass`` cells (and a table)."""
+    from ihac_cli.envs.crafter.layout import ITEMS, MATERIAL_IDS
+
+    obs = np.zeros(LAYOUT.size, dtype=np.uint8)
+    materials = LAYOUT.materials(obs)
+    materials[:] = MATERIAL_IDS["stone"]
+    for cell in grass:
+        materials[cell] = MATERIAL_IDS["grass"]
+    if table:
+        materials[table] = MATERIAL_IDS["table"]
+    LAYOUT.inventory(obs)[ITEMS.index("wood")] = wood
+    LAYOUT.scalars(obs)[:3] = (facing, *pos)
+    return obs
+
+
+def _move(obs: np.ndarray, action: int) -> np.ndarray:
+    """Upstream's movement: face the way moved; step only onto a walkable cell."""
+    from ihac_cli.envs.crafter.layout import FACINGS, WALKABLE
+
+    obs = obs.copy()
+    k = skills.MOVES.index(action)
+    scalars, x, y = LAYOUT.scalars(obs), *decode(obs).pos
+    nx, ny = x + FACINGS[k][0], y + FACINGS[k][1]
+    scalars[0] = k
+    if LAYOUT.materials(obs)[nx, ny] in WALKABLE:
+        scalars[1:3] = (nx, ny)
+    return obs
+
+
+def _act_until(obs: np.ndarray, label: str, goal: int, steps: int = 12) -> np.ndarray:
+    for _ in range(steps):
+        option = next(o for o in MSP.options(obs) if o.label == label)
+        action = int(np.argmax(MSP.action_net(option, obs)))
+        if action == goal:
+            return obs
+        assert action in skills.MOVES, skills.ACTIONS[action]
+        obs = _move(obs, action)
+    pytest.fail(f"{label!r} never reached {skills.ACTIONS[goal]} in {steps} steps")
+
+
+def test_build_table_faces_a_free_cell_in_a_corridors_bend():
+    # An L of grass in stone: the player at the bend, facing stone. Stepping onto any free
+    # neighbour ping-ponged between the bend and its end; the arm below has room.
+    bend = [(10, 10), (11, 10), (11, 11), (11, 12), (11, 13)]
+    obs = _act_until(_synthetic(bend, (11, 10), facing=2, wood=2), "build table", skills.A["place_table"])
+    assert decode(obs).materials[decode(obs).target] in skills.PLACEABLE
+
+
+def test_crafting_steps_off_the_maps_edge_where_upstream_cannot_craft():
+    # Facing a table from x = 0: upstream's nearby() slice is empty there, so make_* fails.
+    open_ground = [(x, y) for x in range(6) for y in range(2, 9) if (x, y) != (1, 5)]
+    obs = _act_until(_synthetic(open_ground, (0, 5), facing=1, table=(1, 5)), "craft wood pickaxe",
+                     skills.A["make_wood_pickaxe"])
+    x, y = decode(obs).pos
+    assert x >= 1 and y >= 1 and skills._near_table(decode(obs))

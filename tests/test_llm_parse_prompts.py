@@ -27,6 +27,30 @@ def test_parse_answer(text, expected):
     assert parse_answer(text, OPTIONS) == expected
 
 
+CRAFTER = ["drink water", "chop tree", "get stone", "craft wood pickaxe", "craft stone pickaxe", "explore"]
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("Answer: pick up key", 1),  # the other step of one option
+    ("Answer: key", None),  # a word inside an option is not a step of it
+])
+def test_an_answer_naming_one_step_of_one_option(text, expected):
+    assert parse_answer(text, OPTIONS) == expected
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("Answer: chop tree", 1),
+    ("Answer : get the stone", 2),
+    ("Answer: wood", None),  # no option: a parse failure, not "craft wood pickaxe"
+    ("Answer: stone", None),
+    ("Answer: drink", None),
+    ("Answer: collect wood", None),
+    ("Answer: craft iron pickaxe", None),
+])
+def test_unknown_crafter_options_are_parse_failures(text, expected):
+    assert parse_answer(text, CRAFTER) == expected
+
+
 def test_longest_named_option_wins_over_one_mentioned_in_passing():
     assert parse_answer("Rather than explore, go to key, pick up key", OPTIONS) == 1
 

@@ -103,6 +103,9 @@ class Task:
     rewards: tuple[str, ...] = ("task",)
     #: ``make_env`` options an encoder needs (Crafter's ``impala`` reads pixels: obs_mode=pixels).
     encoder_env_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: Named network presets (``TrainConfig.network``): config values a name stands for, e.g.
+    #: Crafter's ``impala`` = the paper's pixel network, 1024 hidden units and PPG's aux phase.
+    networks: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     @property
     def n_actions(self) -> int:

@@ -19,7 +19,8 @@ def parse_answer(text: str, options: list[str]) -> int | None:
     Looks after the last "Answer :" marker when there is one ("Answer : Go to key, pick up
     key.", "answer: (Your Choice) explore"), else in the whole text. Case, punctuation and
     articles are ignored; the longest option the answer contains wins (so "go to door 1,
-    open door 1" beats "explore" mentioned in passing), ties go to the earliest mention.
+    open door 1" beats "explore" mentioned in passing), ties go to the earliest mention; an
+    answer that is one comma-separated step of exactly one option names that option.
     """
     marks = list(_ANSWER.finditer(text))
     tail = text[marks[-1].end():] if marks else text
@@ -38,8 +39,10 @@ def parse_answer(text: str, options: list[str]) -> int | None:
                 found.append((-len(norm), pos, i))
         if found:
             return min(found)[2]
-        # "Go to key." for "go to key, pick up key": an answer inside exactly one option.
-        inside = [i for i, o in enumerate(options) if f" {said} " in f" {normalise(o)} "]
-        if len(inside) == 1:
-            return inside[0]
+        # "Go to key." for "go to key, pick up key": an answer that is one step (a clause) of
+        # exactly one option. A bare word inside an option is not ("wood" is no Crafter option,
+        # and "craft wood pickaxe" is not what it means).
+        steps = [i for i, o in enumerate(options) if said in {normalise(c) for c in re.split(r"[,;]", o)}]
+        if len(steps) == 1:
+            return steps[0]
     return None

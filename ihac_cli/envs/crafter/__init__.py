@@ -21,6 +21,9 @@ MAX_STEPS = 512  # Table 7 (upstream's default is 10,000)
 #: Table 6/7 and Moon et al. 2023 (configs/ppo_ad.yaml) beyond what paper-hparams.csv maps:
 #: γ 0.95, GAE λ 0.65, 8 minibatches of the 8 x 512 steps; the CPU-sized symbolic network.
 PRESET = {"gamma": 0.95, "gae_lambda": 0.65, "minibatch_size": 512, "encoder": "crafter-local", "hidden": 256}
+#: ``--set network=impala``: the paper's network (Moon et al. 2023: IMPALA CNN on pixels,
+#: 1024 hidden units) and PPG's auxiliary phase every 8 iterations (Table 6). A GPU's work.
+NETWORKS = {"impala": {"encoder": "impala", "hidden": 1024, "aux_every": 8}}
 
 _SPECS = [
     # name, aliases, goal, its achievements, description
@@ -43,5 +46,5 @@ for _name, _aliases, _goal, _achievements, _desc in _SPECS:
         action_net=skills.action_net, expert=skills.expert, text_options=skills.text_options,
         action_names=skills.ACTIONS, max_steps=MAX_STEPS, aliases=_aliases, description=_desc,
         preset_overrides=PRESET, encoders=("crafter-local", "impala"), outcomes=_achievements,
-        rewards=("task", "upstream"), encoder_env_options={"impala": {"obs_mode": "pixels"}},
+        rewards=("task", "upstream"), encoder_env_options={"impala": {"obs_mode": "pixels"}}, networks=NETWORKS,
     ))

@@ -10,6 +10,8 @@ the table stay visible to the policy as they do to the ActionNet.
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -58,34 +60,71 @@ class CrafterLocalEncoder(Encoder):
 register_encoder("crafter-local", CrafterLocalEncoder)
 
 
-class _Residual(nn.Module):
-    def __init__(self, channels: int):
+class _FanInReLU(nn.Module):
+    """Moon et al.'s ``FanInInitReLULayer``: an optional norm of the input, the layer (no bias
+    after a norm), ReLU; each output unit's weights start with L2 norm ``scale``."""
+
+    def __init__(self, layer: nn.Module, norm: nn.Module | None, scale: float):
         super().__init__()
-        self.conv0 = nn.Conv2d(channels, channels, 3, padding=1)
-        self.conv1 = nn.Conv2d(channels, channels, 3, padding=1)
+        self.norm, self.layer = norm if norm is not None else nn.Identity(), layer
+        with torch.no_grad():
+            w = layer.weight
+            w.mul_(scale / w.flatten(1).norm(dim=1).reshape(-1, *([1] * (w.ndim - 1))))
+            if layer.bias is not None:
+                layer.bias.zero_()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return x + self.conv1(F.relu(self.conv0(F.relu(x))))
+        return F.relu(self.layer(self.norm(x)))
+
+
+def _conv(inp: int, out: int, norm: bool, scale: float) -> _FanInReLU:
+    return _FanInReLU(nn.Conv2d(inp, out, 3, padding=1, bias=not norm), nn.GroupNorm(1, inp) if norm else None, scale)
+
+
+class _Block(nn.Module):
+    def __init__(self, channels: int, scale: float):
+        super().__init__()
+        self.conv0, self.conv1 = (_conv(channels, channels, True, math.sqrt(scale)) for _ in range(2))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return x + self.conv1(self.conv0(x))
+
+
+class _Stack(nn.Module):
+    """Conv, 3x3 max-pool with stride 2, GroupNorm, two residual blocks."""
+
+    def __init__(self, inp: int, out: int, first_norm: bool, scale: float, blocks: int = 2):
+        super().__init__()
+        self.firstconv = _conv(inp, out, first_norm, 1.0)
+        self.norm = nn.GroupNorm(1, out)
+        self.blocks = nn.Sequential(*(_Block(out, scale / math.sqrt(blocks)) for _ in range(blocks)))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.blocks(self.norm(F.max_pool2d(self.firstconv(x), 3, stride=2, padding=1)))
 
 
 class ImpalaEncoder(Encoder, nn.Module):
-    """IMPALA CNN as Moon et al. 2023 configure it: per stage (64, 128, 128 channels) a 3x3
-    convolution, 3x3 max-pooling with stride 2 and two residual blocks; then a 256-unit dense
-    layer and LayerNorm. The actor and critic heads on top use ``hidden`` units (1024 there).
-    Reads the pixels of ``obs_mode=pixels`` (the task sets it for this encoder)."""
+    """The IMPALA CNN as Moon et al. 2023 configure it (``configs/ppo_ad.yaml``,
+    ``impala_cnn.py``): three stacks of 64, 128, 128 channels (GroupNorm(1) before every
+    convolution but the first, after every pooling; fan-in initialisation), then LayerNorm,
+    a 256-unit dense layer with ReLU, and the LayerNorm their 1024-unit layer applies to it.
+    That 1024-unit layer is here each head's hidden layer (``hidden=1024``): actor and critic
+    have one each, where theirs share one. Reads the pixels of ``obs_mode=pixels`` (the task
+    sets it for this encoder)."""
 
     def __init__(self, obs_shape: tuple[int, ...], channels: tuple[int, ...] = (64, 128, 128)):
         nn.Module.__init__(self)
         if tuple(obs_shape) != (PIXELS + LAYOUT.size,):
             raise ValueError(f"impala reads Crafter's pixel observation (obs_mode=pixels), not shape {obs_shape}")
         self.encoded_shape = (PIXELS,)
-        stages, inp, side = [], 3, 64
-        for out in channels:
-            stages += [nn.Conv2d(inp, out, 3, padding=1), nn.MaxPool2d(3, stride=2, padding=1), _Residual(out),
-                       _Residual(out)]
+        stacks, inp, side = [], 3, 64
+        for i, out in enumerate(channels):
+            stacks.append(_Stack(inp, out, first_norm=i > 0, scale=1 / math.sqrt(len(channels))))
             inp, side = out, (side + 1) // 2
-        self.cnn = nn.Sequential(*stages)
-        self.dense = nn.Sequential(nn.Linear(inp * side * side, 256), nn.ReLU(), nn.LayerNorm(256))
+        self.cnn = nn.Sequential(*stacks)
+        flat = inp * side * side
+        self.dense = _FanInReLU(nn.Linear(flat, 256, bias=False), nn.LayerNorm(flat), 1.4)
+        self.out_norm = nn.LayerNorm(256)
         self.n_features = 256
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:
@@ -93,7 +132,7 @@ class ImpalaEncoder(Encoder, nn.Module):
 
     def features(self, enc: torch.Tensor) -> torch.Tensor:
         x = enc.reshape(enc.shape[0], 64, 64, 3).permute(0, 3, 1, 2).float() / 255.0
-        return self.dense(F.relu(self.cnn(x)).flatten(1))
+        return self.out_norm(self.dense(self.cnn(x).flatten(1)))
 
 
 register_encoder("impala", ImpalaEncoder)

@@ -273,10 +273,13 @@ def _place(state: State, ids: np.ndarray, dist: np.ndarray) -> np.ndarray:
     tx, ty = state.target
     if 0 <= tx < w and 0 <= ty < h and ids[tx, ty] in PLACEABLE:
         return _one_hot(A["place_table"])
+    # A walkable cell is faced only by stepping towards it from behind: step onto a free cell
+    # whose next cell that way can hold the table. (Stepping onto any free cell ping-ponged
+    # in a corridor's bend, never facing a free cell.)
     for k, (dx, dy) in enumerate(FACINGS):
-        nx, ny = x + dx, y + dy
-        if 0 <= nx < w and 0 <= ny < h and ids[nx, ny] in PLACEABLE:
-            return _one_hot(MOVES[k])  # steps onto it, facing the next cell that way
+        nx, ny, fx, fy = x + dx, y + dy, x + 2 * dx, y + 2 * dy
+        if 0 <= fx < w and 0 <= fy < h and ids[nx, ny] in PLACEABLE and ids[fx, fy] in PLACEABLE:
+            return _one_hot(MOVES[k])
     return _explore(state, dist)
 
 
@@ -293,7 +296,12 @@ def action_net(option: Option, obs: np.ndarray) -> np.ndarray:
     if kind == "make":
         if _near_table(state):
             return _one_hot(A[f"make_{target}"])
-        return _face_and(state, state.materials == TABLE, dist, A[f"make_{target}"])
+        # Walk beside a table, off the map's first row and column: there upstream's nearby()
+        # slice is empty and crafting never succeeds (facing a table from there looped).
+        spots = _beside(state.materials == TABLE)
+        spots[0, :] = spots[:, 0] = False
+        step = _step_towards(dist, spots, state.pos)
+        return _explore(state, dist) if step is None or step == -1 else _one_hot(step)
     return _face_and(state, ids == target, dist, A["do"])
 
 

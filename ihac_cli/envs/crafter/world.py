@@ -1,7 +1,7 @@
 """Crafter (Hafner 2022) behind gymnasium's API, deterministic, with a symbolic observation.
 
 Upstream ``crafter.Env`` speaks the old gym API (``reset()`` without seed or info, a 4-tuple
-``step``) and is not reproducible across processes (danijar/crafter #31): ``_balance_object``
+``step``) and is not reproducible across processes (danijar/crafter #31, #36): ``_balance_object``
 picks the creature to despawn from a ``set`` ordered by object identity (memory addresses),
 and the night-time noise of the pixel view draws from the world's RNG, so rendering changes
 the dynamics. ``_FixedCrafter`` sorts the creatures by their world index and gives the noise
@@ -61,7 +61,8 @@ class CrafterEnv(gym.Env):
     (terminated, success), when the player dies (terminated, failure) or after ``max_steps``
     (truncated). ``reward="task"``: +1 for the first unlock in an episode of each of the
     task's achievements (``goal`` and what leads to it); ``reward="upstream"``: upstream's
-    reward (+1 per first unlock of any of the 22 achievements, health change / 10)."""
+    reward (+1 for a step that first unlocks any of the 22 achievements, however many;
+    health change / 10)."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
