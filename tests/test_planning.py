@@ -94,3 +94,55 @@ def test_expert_with_action_net_solves_99_percent_of_200_seeded_episodes(task):
     stats = run_episodes(task, expert_chooser(task), episodes=200, seed=0)
     assert stats["success_rate"] >= 0.99
     assert stats["avg_steps"] < task.max_steps / 2
+
+
+def _reference_explore(view):
+    """The plain breadth-first search over poses the compiled one must agree with."""
+    from collections import deque
+
+    targets = frontier_cells(view)
+    if not targets:
+        return None
+    passable = view.passable
+    w, h = passable.shape
+    start = (view.pos[0], view.pos[1], view.dir)
+    seen, queue = {start}, deque([(start, -1)])
+    vecs = ((1, 0), (0, 1), (-1, 0), (0, -1))
+    while queue:
+        (x, y, d), first = queue.popleft()
+        nx, ny = x + vecs[d][0], y + vecs[d][1]
+        if (nx, ny) in targets:
+            return first
+        successors = [(LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))]
+        if 0 <= nx < w and 0 <= ny < h and passable[nx, ny]:
+            successors.append((FORWARD, (nx, ny, d)))
+        for action, nxt in successors:
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append((nxt, action if first < 0 else first))
+    return None
+
+
+def test_explore_matches_a_plain_breadth_first_search_over_poses():
+    from ihac_cli.envs.minigrid.planning import explore_action
+
+    rng = np.random.default_rng(0)
+    answers = set()
+    for trial in range(300):
+        w, h = rng.integers(5, 22, size=2)
+        obs = np.zeros((w, h, 4), np.uint8)
+        obs[:, :, 0] = rng.choice([0, 1, 2], size=(w, h), p=[0.3, 0.5, 0.2])  # unseen, empty, wall
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        obs[x, y, 0], obs[x, y, 3] = 10, int(rng.integers(0, 4)) + 1
+        view = read_view(obs)
+        expected = _reference_explore(view)
+        assert explore_action(view) == expected, trial
+        answers.add(expected)
+    assert {-1, LEFT, RIGHT, FORWARD} <= answers  # every outcome was exercised
+    # A frontier the agent cannot reach: walled in, with unseen cells beside a far empty cell.
+    obs = np.full((7, 7, 4), 0, np.uint8)
+    obs[0:3, 0:3, 0] = 2
+    obs[1, 1, 0], obs[1, 1, 3] = 10, 1
+    obs[5, 5, 0] = 1
+    view = read_view(obs)
+    assert frontier_cells(view) and _reference_explore(view) is None and explore_action(view) is None

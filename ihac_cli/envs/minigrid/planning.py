@@ -7,9 +7,9 @@ teacher knows no more than the student's observation shows.
 from __future__ import annotations
 
 import heapq
-from collections import deque
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from minigrid.core.constants import OBJECT_TO_IDX
 
@@ -119,26 +119,60 @@ def frontier_cells(view: View) -> set[tuple[int, int]]:
 
 def explore_action(view: View) -> int | None:
     """First action towards the nearest pose that faces a frontier cell (breadth-first,
-    since all frontier cells are equally good goals)."""
-    targets = frontier_cells(view)
-    if not targets:
+    since all frontier cells are equally good goals; ties go to left, right, forward)."""
+    unseen = view.obj == UNSEEN
+    near = np.zeros_like(unseen)
+    p = view.passable
+    near[1:, :] |= p[:-1, :]
+    near[:-1, :] |= p[1:, :]
+    near[:, 1:] |= p[:, :-1]
+    near[:, :-1] |= p[:, 1:]
+    targets = unseen & near
+    if not targets.any():
         return None
-    passable = view.passable.tolist()
-    w, hgt = len(passable), len(passable[0])
-    start = (view.pos[0], view.pos[1], view.dir)
-    seen = {start}
-    queue = deque([(start, -1)])
-    while queue:
-        (x, y, d), first = queue.popleft()
-        dx, dy = DIR_VEC[d]
-        nx, ny = x + dx, y + dy
-        if (nx, ny) in targets:
+    first = _explore_kernel(np.ascontiguousarray(p), targets, view.pos[0], view.pos[1], view.dir)
+    return None if first == _NONE else int(first)
+
+
+_NONE = -2
+_DX = np.array([v[0] for v in DIR_VEC], dtype=np.int64)
+_DY = np.array([v[1] for v in DIR_VEC], dtype=np.int64)
+
+
+@numba.njit(cache=True)
+def _explore_kernel(passable: np.ndarray, targets: np.ndarray, sx: int, sy: int, sd: int) -> int:
+    # Compiled: the teacher explores at nearly every step of phase I, and this search over
+    # (x, y, direction) in Python was a fifth of the teacher's time. Same visiting order as
+    # the search it replaced (successors left, right, forward; first in, first out).
+    w, h = passable.shape
+    seen = np.zeros((w, h, 4), dtype=np.bool_)
+    n = w * h * 4
+    qx = np.empty(n, dtype=np.int64)
+    qy = np.empty(n, dtype=np.int64)
+    qd = np.empty(n, dtype=np.int64)
+    qf = np.empty(n, dtype=np.int64)
+    seen[sx, sy, sd] = True
+    qx[0], qy[0], qd[0], qf[0] = sx, sy, sd, -1
+    head, tail = 0, 1
+    while head < tail:
+        x, y, d, first = qx[head], qy[head], qd[head], qf[head]
+        head += 1
+        nx, ny = x + _DX[d], y + _DY[d]
+        inside = 0 <= nx < w and 0 <= ny < h
+        if inside and targets[nx, ny]:
             return first
-        successors = [(LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))]
-        if 0 <= nx < w and 0 <= ny < hgt and passable[nx][ny]:
-            successors.append((FORWARD, (nx, ny, d)))
-        for action, nxt in successors:
-            if nxt not in seen:
-                seen.add(nxt)
-                queue.append((nxt, action if first < 0 else first))
-    return None
+        for k in range(3):
+            if k == 0:
+                ax, ay, ad, act = x, y, (d + 3) % 4, LEFT
+            elif k == 1:
+                ax, ay, ad, act = x, y, (d + 1) % 4, RIGHT
+            else:
+                if not (inside and passable[nx, ny]):
+                    continue
+                ax, ay, ad, act = nx, ny, d, FORWARD
+            if not seen[ax, ay, ad]:
+                seen[ax, ay, ad] = True
+                qx[tail], qy[tail], qd[tail] = ax, ay, ad
+                qf[tail] = act if first < 0 else first
+                tail += 1
+    return _NONE
