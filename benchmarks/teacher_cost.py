@@ -16,6 +16,7 @@ the expert (``--teacher oracle``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import pickle
@@ -61,7 +62,9 @@ def time_teacher(stream_file: Path, backend: str) -> dict[str, float]:
     env, stream = pickle.loads(stream_file.read_bytes())
     task = get_task(env)
     with tempfile.TemporaryDirectory() as cache:
-        settings = LLMSettings(backend=backend, cache_dir=cache, on_miss="uniform").validate()
+        fields = {f.name for f in dataclasses.fields(LLMSettings)}  # older checkouts lack on_miss
+        extra = {"on_miss": "uniform"} if "on_miss" in fields else {}
+        settings = LLMSettings(backend=backend, cache_dir=cache, **extra).validate()
         teacher = Teacher(task, Gateway(settings), prompt_task="ihac")
         teacher.batch(stream[0])  # imports, compilation, the answer set's loading
         start = time.process_time()

@@ -146,3 +146,55 @@ def test_explore_matches_a_plain_breadth_first_search_over_poses():
     obs[5, 5, 0] = 1
     view = read_view(obs)
     assert frontier_cells(view) and _reference_explore(view) is None and explore_action(view) is None
+
+
+def _reference_astar(view, targets):
+    """The A* over poses in plain Python (heap of (f, g, counter) tuples) that the compiled
+    one must agree with, action for action."""
+    import heapq
+
+    if view.front in targets:
+        return -1
+    passable = view.passable
+    w, h = passable.shape
+    vecs = ((1, 0), (0, 1), (-1, 0), (0, -1))
+
+    def heur(x, y):
+        return max(0, min(abs(x - tx) + abs(y - ty) for tx, ty in targets) - 1)
+
+    start = (view.pos[0], view.pos[1], view.dir)
+    counter, best = 0, {start: 0}
+    frontier = [(heur(*view.pos), 0, counter, start, -1)]
+    while frontier:
+        _, g, _, (x, y, d), first = heapq.heappop(frontier)
+        if g > best.get((x, y, d), 1 << 30):
+            continue
+        nx, ny = x + vecs[d][0], y + vecs[d][1]
+        if (nx, ny) in targets:
+            return first
+        moves = [(LEFT, (x, y, (d - 1) % 4), heur(x, y)), (RIGHT, (x, y, (d + 1) % 4), heur(x, y))]
+        if 0 <= nx < w and 0 <= ny < h and passable[nx, ny]:
+            moves.append((FORWARD, (nx, ny, d), heur(nx, ny)))
+        for action, nxt, hn in moves:
+            if g + 1 < best.get(nxt, 1 << 30):
+                best[nxt] = g + 1
+                counter += 1
+                heapq.heappush(frontier, (g + 1 + hn, g + 1, counter, nxt, action if first < 0 else first))
+    return None
+
+
+def test_plans_match_a_plain_python_astar_action_for_action():
+    rng = np.random.default_rng(1)
+    answers = set()
+    for trial in range(400):
+        w, h = rng.integers(4, 22, size=2)
+        obs = np.zeros((w, h, 4), np.uint8)
+        obs[:, :, 0] = rng.choice([0, 1, 2], size=(w, h), p=[0.1, 0.65, 0.25])  # unseen, empty, wall
+        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+        obs[x, y, 0], obs[x, y, 3] = 10, int(rng.integers(0, 4)) + 1
+        view = read_view(obs)
+        targets = {(int(rng.integers(0, w)), int(rng.integers(0, h))) for _ in range(int(rng.integers(1, 3)))}
+        expected = _reference_astar(view, targets)
+        assert plan_to_face(view, targets) == expected, trial
+        answers.add(expected)
+    assert {None, -1, LEFT, RIGHT, FORWARD} <= answers

@@ -55,6 +55,11 @@ def read_view(obs: np.ndarray) -> View:
     )
 
 
+_NONE = -2
+_DX = np.array([v[0] for v in DIR_VEC], dtype=np.int64)
+_DY = np.array([v[1] for v in DIR_VEC], dtype=np.int64)
+
+
 def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
     """First action of a shortest action sequence that leaves the agent facing one of
     ``targets`` (A*; heuristic: Manhattan distance to the nearest target minus one, which
@@ -63,44 +68,74 @@ def plan_to_face(view: View, targets: set[tuple[int, int]]) -> int | None:
         return None
     if view.front in targets:
         return -1
-    tlist = list(targets)
-    # Plain lists and inlined successors (left, right, then forward): this runs for every
-    # go-to option at every teacher step.
-    passable = view.passable.tolist()
-    w, hgt = len(passable), len(passable[0])
+    if view.passable.size > 1 << 14:
+        raise ValueError(f"maps of up to {1 << 14} cells are planned, not {view.passable.shape}")
+    cells = np.array(sorted(targets), dtype=np.int64).reshape(-1, 2)
+    first = _astar_kernel(np.ascontiguousarray(view.passable), cells, view.pos[0], view.pos[1], view.dir)
+    return None if first == _NONE else int(first)
 
-    def h(x: int, y: int) -> int:
-        return max(0, min(abs(x - tx) + abs(y - ty) for tx, ty in tlist) - 1)
 
-    start = (view.pos[0], view.pos[1], view.dir)
-    counter = 0  # deterministic tie-breaking in the heap: FIFO among equal f
-    frontier = [(h(start[0], start[1]), 0, counter, start, -1)]
-    best = {start: 0}
+@numba.njit(cache=True)
+def _astar_kernel(passable: np.ndarray, cells: np.ndarray, sx: int, sy: int, sd: int) -> int:
+    # Compiled: every go-to option plans at every teacher step. The heap holds one int64 per
+    # entry, (f, g, counter) packed in that order (19, 19 and 24 bits; maps up to 2^14 cells),
+    # so entries pop as the (f, g, counter) tuples of the Python search it replaced did: the
+    # same plans, first in first out among equal f and g.
+    w, h = passable.shape
+    is_target = np.zeros((w, h), dtype=np.bool_)
+    for i in range(cells.shape[0]):
+        if 0 <= cells[i, 0] < w and 0 <= cells[i, 1] < h:
+            is_target[cells[i, 0], cells[i, 1]] = True
     far = 1 << 30
-    push, pop = heapq.heappush, heapq.heappop
-    while frontier:
-        _, g, _, pose, first = pop(frontier)
-        if g > best.get(pose, far):
+    best = np.full((w, h, 4), far, dtype=np.int64)
+    cap = 12 * w * h + 1  # the heuristic is consistent: each pose is expanded once, 3 pushes each
+    px = np.empty(cap, dtype=np.int64)
+    py = np.empty(cap, dtype=np.int64)
+    pd = np.empty(cap, dtype=np.int64)
+    pf = np.empty(cap, dtype=np.int64)
+    mask = (1 << 24) - 1
+
+    def heur(x, y):
+        m = far
+        for i in range(cells.shape[0]):
+            v = abs(x - cells[i, 0]) + abs(y - cells[i, 1])
+            if v < m:
+                m = v
+        return max(0, m - 1)
+
+    counter = 0
+    px[0], py[0], pd[0], pf[0] = sx, sy, sd, -1
+    best[sx, sy, sd] = 0
+    heap = [heur(sx, sy) << 43]
+    while len(heap) > 0:
+        key = heapq.heappop(heap)
+        g = (key >> 24) & ((1 << 19) - 1)
+        c = key & mask
+        x, y, d, first = px[c], py[c], pd[c], pf[c]
+        if g > best[x, y, d]:
             continue
-        x, y, d = pose
-        dx, dy = DIR_VEC[d]
-        nx, ny = x + dx, y + dy
-        if (nx, ny) in targets:
+        nx, ny = x + _DX[d], y + _DY[d]
+        inside = 0 <= nx < w and 0 <= ny < h
+        if inside and is_target[nx, ny]:
             return first
         ng = g + 1
-        hx = h(x, y)
-        for action, nxt in ((LEFT, (x, y, (d - 1) % 4)), (RIGHT, (x, y, (d + 1) % 4))):
-            if ng < best.get(nxt, far):
-                best[nxt] = ng
+        hx = heur(x, y)
+        for k in range(3):
+            if k == 0:
+                ax, ay, ad, act, f = x, y, (d + 3) % 4, LEFT, ng + hx
+            elif k == 1:
+                ax, ay, ad, act, f = x, y, (d + 1) % 4, RIGHT, ng + hx
+            else:
+                if not (inside and passable[nx, ny]):
+                    continue
+                ax, ay, ad, act, f = nx, ny, d, FORWARD, ng + heur(nx, ny)
+            if ng < best[ax, ay, ad]:
+                best[ax, ay, ad] = ng
                 counter += 1
-                push(frontier, (ng + hx, ng, counter, nxt, action if first < 0 else first))
-        if 0 <= nx < w and 0 <= ny < hgt and passable[nx][ny]:
-            nxt = (nx, ny, d)
-            if ng < best.get(nxt, far):
-                best[nxt] = ng
-                counter += 1
-                push(frontier, (ng + h(nx, ny), ng, counter, nxt, FORWARD if first < 0 else first))
-    return None
+                px[counter], py[counter], pd[counter] = ax, ay, ad
+                pf[counter] = act if first < 0 else first
+                heapq.heappush(heap, (f << 43) | (ng << 24) | counter)
+    return _NONE
 
 
 def frontier_cells(view: View) -> set[tuple[int, int]]:
@@ -132,11 +167,6 @@ def explore_action(view: View) -> int | None:
         return None
     first = _explore_kernel(np.ascontiguousarray(p), targets, view.pos[0], view.pos[1], view.dir)
     return None if first == _NONE else int(first)
-
-
-_NONE = -2
-_DX = np.array([v[0] for v in DIR_VEC], dtype=np.int64)
-_DY = np.array([v[1] for v in DIR_VEC], dtype=np.int64)
 
 
 @numba.njit(cache=True)
