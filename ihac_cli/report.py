@@ -511,8 +511,8 @@ def _flipped(g: pd.DataFrame, eps: float) -> str:
 
 
 def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
-    """Final success and env steps to 0.9 against ε and against the measured agreement, one
-    line per method (mean ± std over seeds)."""
+    """Final success and env steps to 0.9 against ε (one line per method, mean ± std over
+    seeds) and against the measured agreement (one point per run)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -535,13 +535,19 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
                                                    success_sd=("final_success_rate", lambda x: np.std(x)),
                                                    steps=(STEPS_TO, "mean"))
             label = METHOD_LABEL.get(method, method) + (f" ({teacher})" if teachers else "")
-            for col, x_name in enumerate(("epsilon", "agreement")):
-                x = stats.index.to_numpy() if x_name == "epsilon" else stats["agree"].to_numpy()
-                axes[0, col].errorbar(x, stats["success"], yerr=stats["success_sd"], marker="o", label=label, capsize=3)
-                axes[1, col].plot(x, stats["steps"], marker="o", label=label)
-                axes[0, col].set_xlabel("ε (share of prompts the teacher gets confidently wrong)" if col == 0
-                                        else "measured agreement with the expert (per step)")
-                axes[1, col].set_xlabel(axes[0, col].get_xlabel())
+            x = stats.index.to_numpy()
+            bars = axes[0, 0].errorbar(x, stats["success"], yerr=stats["success_sd"], marker="o", label=label,
+                                       capsize=3)
+            color = bars[0].get_color()
+            axes[1, 0].plot(x, stats["steps"], marker="o", label=label, color=color)
+            # Against agreement one point per run: seeds of one ε flip different prompts, so
+            # their agreements differ and a mean over them would sit where no run was.
+            runs = g.sort_values("agreement_steps")
+            axes[0, 1].plot(runs["agreement_steps"], runs["final_success_rate"], "o", color=color, label=label)
+            axes[1, 1].plot(runs["agreement_steps"], runs[STEPS_TO], "o", color=color, label=label)
+        for row in range(2):
+            axes[row, 0].set_xlabel("ε (share of prompts the teacher gets confidently wrong)")
+            axes[row, 1].set_xlabel("measured agreement with the expert (per step), per run")
         axes[0, 0].set_ylabel(f"{task}: final success")
         axes[1, 0].set_ylabel(f"env steps to success {SUCCESS_THRESHOLD:g} (seeds that got there)")
         written.append(_save_figure(fig, axes, out_dir / f"teacher-quality-{task}.png"))
