@@ -387,3 +387,19 @@ def test_crafting_steps_off_the_maps_edge_where_upstream_cannot_craft():
                      skills.A["make_wood_pickaxe"])
     x, y = decode(obs).pos
     assert x >= 1 and y >= 1 and skills._near_table(decode(obs))
+
+
+def test_trans_has_few_distinct_texts():
+    # Positions and counts of what is seen stay out of Trans: over expert episodes the texts
+    # repeat, so the teacher's prompts (and the cache) stay few.
+    env = MSP.make_env()
+    texts, steps = set(), 0
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        done = False
+        while not done:
+            texts.add(MSP.trans(obs))
+            obs, _, term, trunc, _ = env.step(_expert_step(obs))
+            steps += 1
+            done = term or trunc
+    assert steps >= 60 and len(texts) <= steps // 3, (len(texts), steps)
