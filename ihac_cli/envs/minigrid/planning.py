@@ -138,34 +138,30 @@ def _astar_kernel(passable: np.ndarray, cells: np.ndarray, sx: int, sy: int, sd:
     return _NONE
 
 
-def frontier_cells(view: View) -> set[tuple[int, int]]:
-    """Unseen cells next to a known walkable cell: the places where looking reveals more."""
-    unseen = view.obj == UNSEEN
-    w, h = unseen.shape
-    near = np.zeros_like(unseen)
+def _frontier(view: View) -> np.ndarray:
+    """(W, H) bool: unseen cells next to a known walkable cell."""
+    near = np.zeros_like(view.passable)
     p = view.passable
     near[1:, :] |= p[:-1, :]
     near[:-1, :] |= p[1:, :]
     near[:, 1:] |= p[:, :-1]
     near[:, :-1] |= p[:, 1:]
-    xs, ys = np.nonzero(unseen & near)
+    return (view.obj == UNSEEN) & near
+
+
+def frontier_cells(view: View) -> set[tuple[int, int]]:
+    """Unseen cells next to a known walkable cell: the places where looking reveals more."""
+    xs, ys = np.nonzero(_frontier(view))
     return set(zip(xs.tolist(), ys.tolist()))
 
 
 def explore_action(view: View) -> int | None:
     """First action towards the nearest pose that faces a frontier cell (breadth-first,
     since all frontier cells are equally good goals; ties go to left, right, forward)."""
-    unseen = view.obj == UNSEEN
-    near = np.zeros_like(unseen)
-    p = view.passable
-    near[1:, :] |= p[:-1, :]
-    near[:-1, :] |= p[1:, :]
-    near[:, 1:] |= p[:, :-1]
-    near[:, :-1] |= p[:, 1:]
-    targets = unseen & near
+    targets = _frontier(view)
     if not targets.any():
         return None
-    first = _explore_kernel(np.ascontiguousarray(p), targets, view.pos[0], view.pos[1], view.dir)
+    first = _explore_kernel(np.ascontiguousarray(view.passable), targets, view.pos[0], view.pos[1], view.dir)
     return None if first == _NONE else int(first)
 
 
