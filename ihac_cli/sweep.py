@@ -276,7 +276,8 @@ def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int
     where = "Ray" if executor == "ray" else f"{workers} worker(s)"
     echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run on {where}")
     if executor == "ray":
-        outcome.update(_run_on_ray(Path(sweep_dir), todo, ray_address, echo))
+        if todo:  # nothing to run: no cluster to start
+            outcome.update(_run_on_ray(Path(sweep_dir), todo, ray_address, echo))
         return outcome
     if executor != "local":
         raise UserError(f"unknown --executor {executor!r}; valid: local, ray")

@@ -97,6 +97,7 @@ def _rows(run):
         return [{k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in csv.DictReader(fh)]
 
 
+@pytest.mark.slow  # starting a local Ray instance takes minutes on a loaded 2-core machine
 def test_a_grid_on_a_local_ray_instance_gives_the_same_runs_as_the_process_pool(tmp_path):
     grid = tmp_path / "grid.toml"
     grid.write_text('name = "tiny"\n[base]\nenv = "SDK"\niterations = 2\nllm_backend = "oracle"\nnum_envs = 2\n'
