@@ -96,6 +96,16 @@ def test_expert_with_action_net_solves_99_percent_of_200_seeded_episodes(task):
     assert stats["avg_steps"] < task.max_steps / 2
 
 
+def _random_view(rng, min_side, shares):
+    """A random memory map of unseen, empty and wall cells (``shares``) with the agent on it."""
+    w, h = (int(v) for v in rng.integers(min_side, 22, size=2))
+    obs = np.zeros((w, h, 4), np.uint8)
+    obs[:, :, 0] = rng.choice([0, 1, 2], size=(w, h), p=list(shares))
+    x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
+    obs[x, y, 0], obs[x, y, 3] = 10, int(rng.integers(0, 4)) + 1
+    return read_view(obs), (w, h)
+
+
 def _reference_explore(view):
     """The plain breadth-first search over poses the compiled one must agree with."""
     from collections import deque
@@ -129,12 +139,7 @@ def test_explore_matches_a_plain_breadth_first_search_over_poses():
     rng = np.random.default_rng(0)
     answers = set()
     for trial in range(300):
-        w, h = rng.integers(5, 22, size=2)
-        obs = np.zeros((w, h, 4), np.uint8)
-        obs[:, :, 0] = rng.choice([0, 1, 2], size=(w, h), p=[0.3, 0.5, 0.2])  # unseen, empty, wall
-        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        obs[x, y, 0], obs[x, y, 3] = 10, int(rng.integers(0, 4)) + 1
-        view = read_view(obs)
+        view, (w, h) = _random_view(rng, 5, (0.3, 0.5, 0.2))
         expected = _reference_explore(view)
         assert explore_action(view) == expected, trial
         answers.add(expected)
@@ -187,12 +192,7 @@ def test_plans_match_a_plain_python_astar_action_for_action():
     rng = np.random.default_rng(1)
     answers = set()
     for trial in range(400):
-        w, h = rng.integers(4, 22, size=2)
-        obs = np.zeros((w, h, 4), np.uint8)
-        obs[:, :, 0] = rng.choice([0, 1, 2], size=(w, h), p=[0.1, 0.65, 0.25])  # unseen, empty, wall
-        x, y = int(rng.integers(0, w)), int(rng.integers(0, h))
-        obs[x, y, 0], obs[x, y, 3] = 10, int(rng.integers(0, 4)) + 1
-        view = read_view(obs)
+        view, (w, h) = _random_view(rng, 4, (0.1, 0.65, 0.25))
         targets = {(int(rng.integers(0, w)), int(rng.integers(0, h))) for _ in range(int(rng.integers(1, 3)))}
         expected = _reference_astar(view, targets)
         assert plan_to_face(view, targets) == expected, trial
