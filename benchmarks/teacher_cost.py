@@ -19,7 +19,6 @@ import argparse
 import dataclasses
 import json
 import os
-import pickle
 import subprocess
 import sys
 import tempfile
@@ -50,16 +49,18 @@ def record(env: str, steps: int, num_envs: int, out: Path) -> None:
             obs[i], _, term, trunc, _ = e.step(action)
             if term or trunc:
                 obs[i] = e.reset(seed=int(rng.integers(1 << 30)))[0]
-    out.write_bytes(pickle.dumps((env, stream)))
+    np.save(out, np.stack(stream))  # plain arrays: the worker loads data, never pickled objects
 
 
-def time_teacher(stream_file: Path, backend: str) -> dict[str, float]:
+def time_teacher(stream_file: Path, env: str, backend: str) -> dict[str, float]:
     """CPU seconds of a fresh teacher over the whole stream (run inside the checkout)."""
+    import numpy as np
+
     from ihac_cli.algos.teacher import Teacher
     from ihac_cli.envs import get_task
     from ihac_cli.llm.gateway import Gateway, LLMSettings
 
-    env, stream = pickle.loads(stream_file.read_bytes())
+    stream = np.load(stream_file, allow_pickle=False)
     task = get_task(env)
     with tempfile.TemporaryDirectory() as cache:
         fields = {f.name for f in dataclasses.fields(LLMSettings)}  # older checkouts lack on_miss
@@ -84,20 +85,20 @@ def main() -> None:
     parser.add_argument("--teacher", default="answers", choices=tuple(TEACHERS))
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--json", type=Path, help="also write the figures here")
-    parser.add_argument("--worker", nargs=2, metavar=("STREAM", "BACKEND"), help=argparse.SUPPRESS)
+    parser.add_argument("--worker", nargs=3, metavar=("STREAM", "ENV", "BACKEND"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
-        print(json.dumps(time_teacher(Path(args.worker[0]), args.worker[1])))
+        print(json.dumps(time_teacher(Path(args.worker[0]), args.worker[1], args.worker[2])))
         return
     codes = [str(Path(c).resolve()) for c in (args.code or ["."])]
     with tempfile.TemporaryDirectory() as tmp:
-        stream = Path(tmp) / "stream.pkl"
+        stream = Path(tmp) / "stream.npy"
         record(args.env, args.steps, args.num_envs, stream)
         best: dict[str, float] = {}
         for _ in range(args.rounds):
             for code in codes:
                 env = {**os.environ, "PYTHONPATH": code, "OMP_NUM_THREADS": "1"}
-                out = subprocess.run([sys.executable, __file__, "--worker", str(stream), TEACHERS[args.teacher]],
+                out = subprocess.run([sys.executable, __file__, "--worker", str(stream), args.env, TEACHERS[args.teacher]],
                                      env=env, capture_output=True, text=True, check=True, cwd=code)
                 figure = json.loads(out.stdout.strip().splitlines()[-1])["us_per_observation"]
                 best[code] = min(best.get(code, float("inf")), figure)

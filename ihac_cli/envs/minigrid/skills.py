@@ -56,13 +56,7 @@ def trans(obs: np.ndarray) -> str:
 
 def options(obs: np.ndarray) -> list[Option]:
     """The options offered in a state, in a fixed order; ``explore`` is always offered."""
-    return list(_options_bytes(obs.tobytes(), obs.shape))
-
-
-@functools.lru_cache(maxsize=32)
-def _options_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[Option, ...]:
-    # Kept like _known's: the teacher and the oracle's expert both ask within a step.
-    view, known = _known_bytes(data, shape)
+    view, known = _known(obs)
     offered = [EXPLORE]
     if view.carrying == 0:
         for name, cell in zip(_names(KEY, known[KEY]), known[KEY]):
@@ -73,7 +67,7 @@ def _options_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[Option, ...]:
         offered.append(Option("open", cell, f"go to {name}, open {name}"))
     if view.carrying:
         offered.append(Option("drop", None, f"drop {NAME.get(view.carrying, 'object')}"))
-    return tuple(offered)
+    return offered
 
 
 def text_options(text: str) -> list[str]:
