@@ -530,8 +530,7 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
         fig, axes = plt.subplots(2, 2, figsize=(10, 8))
         teachers = part["teacher"].nunique() > 1
         for (method, teacher), g in part.groupby(["method", "teacher"]):
-            stats = g.groupby("teacher_noise").agg(agree=("agreement_steps", "mean"),
-                                                   success=("final_success_rate", "mean"),
+            stats = g.groupby("teacher_noise").agg(success=("final_success_rate", "mean"),
                                                    success_sd=("final_success_rate", lambda x: np.std(x)),
                                                    steps=(STEPS_TO, "mean"))
             label = METHOD_LABEL.get(method, method) + (f" ({teacher})" if teachers else "")
