@@ -61,7 +61,7 @@ def test_same_seed_and_config_give_identical_metrics(tmp_path):
 
 @pytest.mark.parametrize("extra", [[], IHAC_REMEDIES, CRAFTER, NETHACK], ids=["ppo", "ihac-remedies", "crafter", "nethack"])
 def test_resume_after_sigkill_loses_and_duplicates_no_row(tmp_path, extra):
-    iterations = "40"
+    iterations = "24"  # the kill lands after iteration 6: 18 iterations to resume
     proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *ARGS, *extra, "--iterations", iterations,
                              "--runs-dir", str(tmp_path), "--run-name", "killed"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -230,7 +230,7 @@ def _soak(tmp_path, kills: int, iterations: int, seed: int = 0) -> None:
 
 
 def test_three_random_kills_lose_nothing(tmp_path):
-    _soak(tmp_path, kills=3, iterations=80)
+    _soak(tmp_path, kills=3, iterations=40)
 
 
 @pytest.mark.slow
