@@ -49,7 +49,12 @@ def main() -> None:
                      ignore_index=True)
     evals = pd.concat([load_evals(p, env=args.env, method=m) for p in args.paths for m in ("ihac", "ihac+")],
                       ignore_index=True)
-    # The same experiment and seed in two studies (Table 1's run and a study's ε = 0 point) once.
+    # Ablation and sensitivity sweeps are studies of their own (an ablation variant without
+    # phase I has no hand-over); the same experiment and seed in two studies (Table 1's run and
+    # a study's ε = 0 point) counts once.
+    apart = runs["sweep_kind"].isin(["ablate", "sensitivity"])
+    runs = runs[~apart]
+    evals = evals[evals["path"].isin(runs["path"])]
     runs, _ = distinct_runs(runs)
     defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)
     # A field absent from a setting has no effect there (results.INERT_WHILE): read it as its default.
