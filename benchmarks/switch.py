@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ihac_cli.config import TrainConfig
-from ihac_cli.report import distinct_runs
+from ihac_cli.report import OWN_TABLE_KINDS, distinct_runs
 from ihac_cli.results import INERT_WHILE, load_evals, load_runs
 
 SUSTAIN = 10  # evaluations (200 iterations at the paper's eval_every = 20)
@@ -52,8 +52,7 @@ def main() -> None:
     # Ablation and sensitivity sweeps are studies of their own (an ablation variant without
     # phase I has no hand-over); the same experiment and seed in two studies (Table 1's run and
     # a study's ε = 0 point) counts once.
-    apart = runs["sweep_kind"].isin(["ablate", "sensitivity"])
-    runs = runs[~apart]
+    runs = runs[~runs["sweep_kind"].isin(OWN_TABLE_KINDS)]
     evals = evals[evals["path"].isin(runs["path"])]
     runs, _ = distinct_runs(runs)
     defaults = TrainConfig()  # a row is named by the fields in which it departs from the defaults (the paper's)

@@ -148,9 +148,13 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
     return out
 
 
+#: Sweep kinds whose runs have tables of their own (ablation, sensitivity): they stay out of
+#: Table 1 and of the studies that compare settings of one method.
+OWN_TABLE_KINDS = ("ablate", "sensitivity")
+
+
 def _grid_study(run: Run) -> bool:
-    """Ablation and sensitivity runs have tables of their own; they stay out of Table 1."""
-    return bool(run.sweep) and run.sweep.get("kind") in ("ablate", "sensitivity")
+    return bool(run.sweep) and run.sweep.get("kind") in OWN_TABLE_KINDS
 
 
 def paper_table() -> list[dict[str, str]]:
@@ -296,7 +300,7 @@ def results_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
     if frame.empty:
         return out
     paper = _paper_frame()
-    plain = frame[~frame["sweep_kind"].isin(["ablate", "sensitivity"])]
+    plain = frame[~frame["sweep_kind"].isin(OWN_TABLE_KINDS)]
     for table, family in sorted(plain.groupby("table", sort=False), key=lambda kg: str(kg[0])):
         columns = _columns(family)
         rows = out.setdefault(table, [])
@@ -341,7 +345,7 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     if frame.empty:
         return rows
     paper = _paper_frame()
-    plain = frame[~frame["sweep_kind"].isin(["ablate", "sensitivity"]) & (frame["variant"].fillna("") == "")]
+    plain = frame[~frame["sweep_kind"].isin(OWN_TABLE_KINDS) & (frame["variant"].fillna("") == "")]
     for (task, teacher), g in sorted(plain.groupby(["env", "teacher"], sort=False), key=lambda kg: _order(kg[0])):
         by_method = {m: mg for m, mg in ((m, _one_setting(mg)) for m, mg in g.groupby("method")) if mg is not None}
         if "ihac" not in by_method:
