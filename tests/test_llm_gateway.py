@@ -46,6 +46,34 @@ def test_sample_mode_gives_frequencies_and_counts_parse_failures(tmp_path):
     assert totals["prompt_tokens"] == 400 and totals["completion_tokens"] == 20
 
 
+class ScriptedMany(Scripted):
+    """A backend that decodes several samples in one call (as the local model does)."""
+
+    def __init__(self, answers=()):
+        super().__init__(answers)
+        self.batches = []
+
+    def generate_many(self, prefix, suffix, *, temperature, max_tokens, seeds):
+        self.batches.append(list(seeds))
+        return [(self.answers[s % len(self.answers)], Usage(100, 5)) for s in seeds]
+
+
+def test_samples_missing_from_the_cache_are_asked_for_in_one_call(tmp_path):
+    answers = ["explore", "go to key, pick up key", "explore", "no idea"]
+    state = "Agent sees key, holds nothing."
+    first = _gateway(tmp_path, "sample", ScriptedMany(answers), samples=2)
+    first.option_distribution(TASK, state, OPTIONS)  # caches samples 0 and 1
+    first.cache.close()
+    backend = ScriptedMany(answers)
+    gw = _gateway(tmp_path, "sample", backend, samples=4)
+    dist = gw.option_distribution(TASK, state, OPTIONS)
+    assert backend.batches == [[2, 3]] and backend.calls == 0  # only the two uncached, together
+    assert dist == pytest.approx([2.5 / 4, 1.5 / 4])  # sample i answers answers[i]; "no idea" fails
+    totals = gw.ledger.totals()
+    assert totals["requests"] == 2 and totals["cache_hits"] == 2 and totals["parse_failures"] == 1
+    assert totals["billed_tokens"] == 2 * 105 and totals["requested_tokens"] == 4 * 105
+
+
 def test_choice_mode_is_one_hot_and_uniform_on_failure(tmp_path):
     gw = _gateway(tmp_path, "choice", Scripted(["Answer : explore"]))
     assert gw.option_distribution(TASK, "Agent sees key, holds nothing.", OPTIONS).tolist() == [1.0, 0.0]

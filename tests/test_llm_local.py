@@ -64,6 +64,21 @@ def test_generation_is_reproducible(backend):
     assert 0 < sampled[1].completion_tokens <= 12
 
 
+def test_answers_decoded_side_by_side_equal_those_decoded_one_by_one(backend):
+    """``generate_many`` gives each seed's answer as ``generate`` does, and leaves the
+    prefix's cached states as it found them (a later score is unchanged)."""
+    tpl = load_template(TASK.name)
+    args = (tpl.prefix, tpl.suffix("Agent sees box, holds nothing.", OPTIONS))
+    before = np.concatenate(backend.score(*args, OPTIONS)[0])
+    seeds = [3, 4, 5, 6]
+    for temperature in (1.0, 0.0):
+        alone = [backend.generate(*args, temperature=temperature, max_tokens=12, seed=s) for s in seeds]
+        together = backend.generate_many(*args, temperature=temperature, max_tokens=12, seeds=seeds)
+        assert together == alone
+    assert len({text for text, _ in alone}) == 1  # greedy: one answer for every seed
+    np.testing.assert_allclose(np.concatenate(backend.score(*args, OPTIONS)[0]), before, atol=1e-5)
+
+
 @pytest.mark.parametrize("mode", ["score", "sample", "choice"])
 def test_every_mode_gives_a_distribution(backend, tmp_path, mode):
     gw = Gateway(LLMSettings(mode=mode, samples=2, max_tokens=12, cache_dir=str(tmp_path)), backend=backend)

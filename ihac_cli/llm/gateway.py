@@ -134,9 +134,8 @@ class Gateway:
             k = s.samples if s.mode == "sample" else 1
             temperature = s.temperature if s.mode == "sample" else 0.0
             counts = np.zeros(len(options))
-            for i in range(k):
-                params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
-                text, usage, sent = self._ask("generate", prefix, suffix, options, params, i, (task.name, style))
+            params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
+            for text, usage, sent in self._ask_samples(prefix, suffix, options, params, k, (task.name, style)):
                 usages.append(usage)
                 choice = parse_answer(text, options)
                 if choice is None:
@@ -162,31 +161,70 @@ class Gateway:
         for usage in usages:
             self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
 
-    def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
-             index: int, about: tuple[str, str] = ("", "")) -> tuple[Any, Usage, bool]:
-        """(answer, usage, whether it was sent to the backend rather than read from the cache).
-        ``about`` (task, prompt style) is stored beside the answer for ``ihac llm export``."""
-        s = self.settings
+    def _request(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
+                 index: int) -> tuple[dict, str, dict | None]:
+        """(request, its cache key, the cached entry or None)."""
         request = {"backend": self.backend.kind, "model": self.backend.model, "prompt": prefix + suffix,
                    "options": options, "mode": kind, "params": params, "sample": index}
         key = cache_key(**request)
-        cached = self.cache.get(key)
-        if cached is not None:
-            usage = Usage(**cached["usage"])
-            self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
-            return cached["value"], usage, False
-        start = time.perf_counter()
-        if kind == "score":
-            value, usage = self.backend.score(prefix, suffix, options)
-        else:
-            value, usage = self.backend.generate(prefix, suffix, temperature=params["temperature"],
-                                                 max_tokens=params["max_tokens"], seed=s.seed * 1_000_003 + index)
-        seconds = time.perf_counter() - start
+        return request, key, self.cache.get(key)
+
+    def _hit(self, cached: dict) -> tuple[Any, Usage, bool]:
+        usage = Usage(**cached["usage"])
+        self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
+        return cached["value"], usage, False
+
+    def _sent(self, request: dict, key: str, value: Any, usage: Usage, seconds: float,
+              about: tuple[str, str]) -> tuple[Any, Usage, bool]:
         self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
                            seconds=seconds)
         self.cache.set(key, {"value": value, "usage": asdict(usage), "request": request, "task": about[0],
                              "template": about[1]})
         return value, usage, True
+
+    def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
+             index: int, about: tuple[str, str] = ("", "")) -> tuple[Any, Usage, bool]:
+        """(answer, usage, whether it was sent to the backend rather than read from the cache).
+        ``about`` (task, prompt style) is stored beside the answer for ``ihac llm export``."""
+        request, key, cached = self._request(kind, prefix, suffix, options, params, index)
+        if cached is not None:
+            return self._hit(cached)
+        start = time.perf_counter()
+        if kind == "score":
+            value, usage = self.backend.score(prefix, suffix, options)
+        else:
+            value, usage = self.backend.generate(prefix, suffix, temperature=params["temperature"],
+                                                 max_tokens=params["max_tokens"], seed=self._seed(index))
+        return self._sent(request, key, value, usage, time.perf_counter() - start, about)
+
+    def _seed(self, index: int) -> int:
+        return self.settings.seed * 1_000_003 + index
+
+    def _ask_samples(self, prefix: str, suffix: str, options: list[str], params: dict, k: int,
+                     about: tuple[str, str]) -> list[tuple[Any, Usage, bool]]:
+        """``_ask`` for samples 0..k-1. A backend with ``generate_many`` decodes the samples the
+        cache lacks side by side (the same answers, seeded per sample; the call's seconds
+        split evenly among them); each answer is cached and billed on its own."""
+        many = getattr(self.backend, "generate_many", None)
+        if many is None or k == 1:
+            return [self._ask("generate", prefix, suffix, options, params, i, about) for i in range(k)]
+        looked = [self._request("generate", prefix, suffix, options, params, i) for i in range(k)]
+        missing = [i for i, (_, _, cached) in enumerate(looked) if cached is None]
+        fresh: dict[int, tuple[str, Usage]] = {}
+        seconds = 0.0
+        if missing:
+            start = time.perf_counter()
+            answers = many(prefix, suffix, temperature=params["temperature"], max_tokens=params["max_tokens"],
+                           seeds=[self._seed(i) for i in missing])
+            seconds = (time.perf_counter() - start) / len(missing)
+            fresh = dict(zip(missing, answers))
+        out = []
+        for i, (request, key, cached) in enumerate(looked):
+            if cached is not None:
+                out.append(self._hit(cached))
+            else:
+                out.append(self._sent(request, key, *fresh[i], seconds, about))
+        return out
 
     def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
         if obs is None:

@@ -224,3 +224,51 @@ class LocalBackend:
                 cache, logits = step.past_key_values, step.logits[0, -1]
             text = self.tokenizer.decode(out_ids, skip_special_tokens=True)
             return text, Usage(prompt_tokens=len(prefix_ids) + len(suffix_ids), completion_tokens=len(out_ids))
+
+    @torch.no_grad()
+    def generate_many(self, prefix: str, suffix: str, *, temperature: float, max_tokens: int,
+                      seeds: list[int]) -> list[tuple[str, Usage]]:
+        """``generate`` once per seed, the answers decoded side by side: the prompt runs once,
+        then each step is one forward call of a row per answer (on CPU a decode step costs
+        about the same for 1 row as for 5). Row i draws from its own generator seeded
+        ``seeds[i]`` as ``generate`` does; all rows share the prompt, so no padding is needed,
+        and a finished row's further tokens are computed but never read."""
+        if len(seeds) == 1:
+            return [self.generate(prefix, suffix, temperature=temperature, max_tokens=max_tokens, seed=seeds[0])]
+        with self._lock:
+            prefix_ids, suffix_ids = self.prompt_ids(prefix, suffix)
+            cache, last = self._state_after(prefix_ids, suffix_ids)
+            k = len(seeds)
+            gens = [torch.Generator().manual_seed(s) for s in seeds]
+            eos = self.lm.generation_config.eos_token_id
+            eos = set(eos if isinstance(eos, list) else [eos]) | {self.tokenizer.eos_token_id}
+            out_ids: list[list[int]] = [[] for _ in seeds]
+            done = [False] * k
+            logits = last[None].expand(k, -1)
+            cache.batch_repeat_interleave(k)
+            for _ in range(max_tokens):
+                step_tokens = []
+                for i in range(k):
+                    token = 0
+                    if not done[i]:
+                        if temperature > 0:
+                            probs = torch.softmax(logits[i].float() / temperature, -1)
+                            token = int(torch.multinomial(probs, 1, generator=gens[i]))
+                        else:
+                            token = int(logits[i].argmax())
+                        if token in eos:
+                            done[i] = True
+                        else:
+                            out_ids[i].append(token)
+                    step_tokens.append(token)
+                if all(done):
+                    break
+                out = self.lm(torch.tensor(step_tokens)[:, None], use_cache=True,
+                              **{_cache_kwarg(type(self.lm)): cache})
+                cache, logits = out.past_key_values, out.logits[:, -1]
+            if self.reuse_prefix:  # the prefix's stored states: back to one row, cut to the prefix
+                cache.batch_select_indices(torch.tensor([0]))
+                _crop_to(cache, len(prefix_ids))
+            prompt_tokens = len(prefix_ids) + len(suffix_ids)
+            return [(self.tokenizer.decode(ids, skip_special_tokens=True),
+                     Usage(prompt_tokens=prompt_tokens, completion_tokens=len(ids))) for ids in out_ids]
