@@ -66,6 +66,17 @@ VARIANT_SWITCHES = {
 }
 
 
+def switches_of(config: dict) -> Switches | None:
+    """A run record's switches (its variant's, else its method's; None for an unknown one)."""
+    return VARIANT_SWITCHES.get(config.get("variant") or "") or METHOD_SWITCHES.get(config.get("method"))
+
+
+def default_llm_mode(switches: Switches) -> str:
+    """How a method asks the teacher unless told: LLM4Teach samples answers (it distils their
+    frequencies, as the paper's LLM4Teach), the others score the options."""
+    return "sample" if switches.distill else "score"
+
+
 @dataclass
 class TrainConfig:
     """Everything that determines a run. Every field can be set with ``--set name=value``."""
@@ -152,7 +163,7 @@ class TrainConfig:
 
     @property
     def resolved_llm_mode(self) -> str:
-        return self.llm_mode or ("sample" if self.switches.distill else "score")
+        return self.llm_mode or default_llm_mode(self.switches)
 
     def il_iterations(self) -> int:
         """Iterations in phase I (0 for methods without an IL phase)."""

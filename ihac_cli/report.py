@@ -205,14 +205,31 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
 
 
 #: Fields named in a setting's label wherever they leave their default, even where a key has
-#: one setting: they change what a method is, so its rows must not pass for the default's.
-FLAGGED = ("mixture_ratio",)
+#: one setting: they change what a method is, so its rows must not pass for the default's
+#: (``llm_mode``: how the teacher is asked, e.g. LLM4Teach scored instead of sampled).
+FLAGGED = ("mixture_ratio", "llm_mode")
 
 
 def _flagged(config: dict[str, Any]) -> str:
     from .config import TrainConfig
 
-    return ", ".join(f"{f}={config[f]}" for f in FLAGGED if f in config and config[f] != getattr(TrainConfig, f))
+    def effective(field: str, value: Any) -> Any:
+        if field == "llm_mode":  # "" is the method's own mode; the oracle is asked no way at all
+            if config.get("llm_backend") == "oracle":
+                return ""
+            return value or _method_llm_mode(config)
+        return value
+
+    return ", ".join(f"{f}={config[f]}" for f in FLAGGED
+                     if f in config and effective(f, config[f]) != effective(f, getattr(TrainConfig, f)))
+
+
+def _method_llm_mode(config: dict[str, Any]) -> str:
+    """The teacher mode a run's method asks in when ``llm_mode`` is ""."""
+    from .config import default_llm_mode, switches_of
+
+    sw = switches_of(config)
+    return default_llm_mode(sw) if sw is not None else ""
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.

@@ -388,3 +388,20 @@ def test_the_mixture_surrogate_is_a_setting_only_where_ppo_sees_mixture_actions(
     (run / "config.json").write_text(json.dumps(meta))
     assert rundir.load_run_config(run).mixture_ratio == "behaviour"
 
+
+
+def test_a_teacher_asked_otherwise_than_the_methods_own_way_is_named_so():
+    """``llm_mode`` names a run's setting where it changes how the method asks its teacher
+    (LLM4Teach scored instead of sampled), even as a key's only setting; spelling out a
+    method's own mode, or any mode with the oracle (asked no way at all), is the default."""
+    import dataclasses
+
+    from ihac_cli.config import resolve_config
+    from ihac_cli.report import _flagged
+
+    cases = [("llm4teach", "score", True), ("llm4teach", "sample", False), ("llm4teach", "", False),
+             ("ihac", "score", False), ("ihac", "sample", True), ("llmxhrl", "choice", True)]
+    for method, mode, named in cases:
+        config = {**dataclasses.asdict(resolve_config(method=method)), "llm_backend": "local", "llm_mode": mode}
+        assert _flagged(config) == (f"llm_mode={mode}" if named else ""), (method, mode)
+        assert _flagged({**config, "llm_backend": "oracle"}) == ""
