@@ -81,6 +81,13 @@ def _crop_to(cache: Any, length: int) -> None:
         cache.crop(-extra)  # transformers >= 5: a negative count removes that many
 
 
+def _next_token(logits: torch.Tensor, temperature: float, gen: torch.Generator) -> int:
+    """Greedy at temperature 0, else drawn from ``gen``."""
+    if temperature > 0:
+        return int(torch.multinomial(torch.softmax(logits.float() / temperature, -1), 1, generator=gen))
+    return int(logits.argmax())
+
+
 #: Run the state's part of a prompt once, then the options, when repeating it per option
 #: would cost more token positions than this (a forward call's fixed cost on CPU is about what
 #: ~30-60 positions cost; measured with benchmarks/llm_score.py).
@@ -212,11 +219,7 @@ class LocalBackend:
             out_ids: list[int] = []
             logits = last
             for _ in range(max_tokens):
-                if temperature > 0:
-                    probs = torch.softmax(logits.float() / temperature, -1)
-                    token = int(torch.multinomial(probs, 1, generator=gen))
-                else:
-                    token = int(logits.argmax())
+                token = _next_token(logits, temperature, gen)
                 if token in eos:
                     break
                 out_ids.append(token)
@@ -243,32 +246,36 @@ class LocalBackend:
             eos = self.lm.generation_config.eos_token_id
             eos = set(eos if isinstance(eos, list) else [eos]) | {self.tokenizer.eos_token_id}
             out_ids: list[list[int]] = [[] for _ in seeds]
-            done = [False] * k
             logits = last[None].expand(k, -1)
             cache.batch_repeat_interleave(k)
-            for _ in range(max_tokens):
-                step_tokens = []
-                for i in range(k):
-                    token = 0
-                    if not done[i]:
-                        if temperature > 0:
-                            probs = torch.softmax(logits[i].float() / temperature, -1)
-                            token = int(torch.multinomial(probs, 1, generator=gens[i]))
-                        else:
-                            token = int(logits[i].argmax())
-                        if token in eos:
-                            done[i] = True
-                        else:
-                            out_ids[i].append(token)
-                    step_tokens.append(token)
-                if all(done):
-                    break
-                out = self.lm(torch.tensor(step_tokens)[:, None], use_cache=True,
-                              **{_cache_kwarg(type(self.lm)): cache})
-                cache, logits = out.past_key_values, out.logits[:, -1]
-            if self.reuse_prefix:  # the prefix's stored states: back to one row, cut to the prefix
-                cache.batch_select_indices(torch.tensor([0]))
-                _crop_to(cache, len(prefix_ids))
+            try:
+                self._decode_rows(cache, logits, gens, eos, out_ids, temperature, max_tokens)
+            finally:
+                if self.reuse_prefix:  # the prefix's stored states: back to one row, cut to the prefix
+                    cache.batch_select_indices(torch.tensor([0]))
+                    _crop_to(cache, len(prefix_ids))
             prompt_tokens = len(prefix_ids) + len(suffix_ids)
             return [(self.tokenizer.decode(ids, skip_special_tokens=True),
                      Usage(prompt_tokens=prompt_tokens, completion_tokens=len(ids))) for ids in out_ids]
+
+    def _decode_rows(self, cache: Any, logits: torch.Tensor, gens: list[torch.Generator], eos: set[int],
+                     out_ids: list[list[int]], temperature: float, max_tokens: int) -> None:
+        """``generate_many``'s decode loop: appends each row's tokens to ``out_ids[i]``."""
+        k = len(gens)
+        done = [False] * k
+        for _ in range(max_tokens):
+            step_tokens = []
+            for i in range(k):
+                token = 0
+                if not done[i]:
+                    token = _next_token(logits[i], temperature, gens[i])
+                    if token in eos:
+                        done[i] = True
+                    else:
+                        out_ids[i].append(token)
+                step_tokens.append(token)
+            if all(done):
+                break
+            out = self.lm(torch.tensor(step_tokens)[:, None], use_cache=True,
+                          **{_cache_kwarg(type(self.lm)): cache})
+            logits = out.logits[:, -1]  # the cache grows in place
