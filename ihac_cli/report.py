@@ -211,11 +211,12 @@ FLAGGED = ("mixture_ratio", "llm_mode")
 
 
 def _flagged(config: dict[str, Any]) -> str:
-    from .config import TrainConfig
+    from .config import TrainConfig, switches_of
 
     def effective(field: str, value: Any) -> Any:
         if field == "llm_mode":  # "" is the method's own mode; the oracle is asked no way at all
-            if config.get("llm_backend") == "oracle":
+            sw = switches_of(config)
+            if config.get("llm_backend") == "oracle" or sw is None or not sw.llm:  # nor PPO's no teacher
                 return ""
             return value or _method_llm_mode(config)
         return value

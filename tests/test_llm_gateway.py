@@ -59,19 +59,28 @@ class ScriptedMany(Scripted):
 
 
 def test_samples_missing_from_the_cache_are_asked_for_in_one_call(tmp_path):
-    answers = ["explore", "go to key, pick up key", "explore", "no idea"]
+    from ihac_cli.llm.prompts import load_template
+
+    answers = ["no idea", "explore", "go to key, pick up key", "Answer : explore"]  # sample i: answers[i]
     state = "Agent sees key, holds nothing."
     first = _gateway(tmp_path, "sample", ScriptedMany(answers), samples=2)
-    first.option_distribution(TASK, state, OPTIONS)  # caches samples 0 and 1
+    first.option_distribution(TASK, state, OPTIONS)  # caches samples 0 (unparseable) and 1
+    assert first.ledger.totals()["parse_failures"] == 1
     first.cache.close()
     backend = ScriptedMany(answers)
     gw = _gateway(tmp_path, "sample", backend, samples=4)
     dist = gw.option_distribution(TASK, state, OPTIONS)
     assert backend.batches == [[2, 3]] and backend.calls == 0  # only the two uncached, together
-    assert dist == pytest.approx([2.5 / 4, 1.5 / 4])  # sample i answers answers[i]; "no idea" fails
+    assert dist == pytest.approx([2.5 / 4, 1.5 / 4])  # the cached failure still spreads uniformly
     totals = gw.ledger.totals()
-    assert totals["requests"] == 2 and totals["cache_hits"] == 2 and totals["parse_failures"] == 1
+    assert totals["requests"] == 2 and totals["cache_hits"] == 2
+    assert totals["parse_failures"] == 0  # counted once, when the answer came (above)
     assert totals["billed_tokens"] == 2 * 105 and totals["requested_tokens"] == 4 * 105
+    tpl = load_template(TASK.name)
+    params = {"temperature": 1.0, "max_tokens": 24, "seed": 0}
+    stored = [gw._request("generate", tpl.prefix, tpl.suffix(state, OPTIONS), OPTIONS, params, i)[2]
+              for i in range(4)]
+    assert [entry["value"] for entry in stored] == answers  # each answer under its own sample
 
 
 def test_choice_mode_is_one_hot_and_uniform_on_failure(tmp_path):

@@ -400,7 +400,7 @@ def test_a_teacher_asked_otherwise_than_the_methods_own_way_is_named_so():
     from ihac_cli.report import _flagged
 
     cases = [("llm4teach", "score", True), ("llm4teach", "sample", False), ("llm4teach", "", False),
-             ("ihac", "score", False), ("ihac", "sample", True), ("llmxhrl", "choice", True)]
+             ("ihac", "score", False), ("ihac", "sample", True), ("llmxhrl", "choice", True), ("ppo", "sample", False)]
     for method, mode, named in cases:
         config = {**dataclasses.asdict(resolve_config(method=method)), "llm_backend": "local", "llm_mode": mode}
         assert _flagged(config) == (f"llm_mode={mode}" if named else ""), (method, mode)

@@ -236,6 +236,8 @@ class LocalBackend:
         about the same for 1 row as for 5). Row i draws from its own generator seeded
         ``seeds[i]`` as ``generate`` does; all rows share the prompt, so no padding is needed,
         and a finished row's further tokens are computed but never read."""
+        if not seeds:
+            return []
         if len(seeds) == 1:
             return [self.generate(prefix, suffix, temperature=temperature, max_tokens=max_tokens, seed=seeds[0])]
         with self._lock:
