@@ -428,7 +428,8 @@ def _minutes(g: pd.DataFrame) -> str:
 def _study_row(g: pd.DataFrame) -> dict[str, str]:
     row = _metric_row(g, _columns(g))
     seeds = row.pop("seeds")
-    return {"iterations": str(g["iterations"].iloc[0]), "seeds": seeds, STEPS_TO: _steps_to_success(g), **row}
+    return {"iterations": str(g["iterations"].iloc[0]), "seeds": seeds, STEPS_TO: _steps_to_success(g), **row,
+            "teacher_queries": f"{_queries(g):.3g}"}  # variants differ in how often they ask
 
 
 def _sweep_runs(runs: list[Run], kind: str) -> list[Run]:

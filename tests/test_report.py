@@ -68,6 +68,7 @@ def test_report_writes_every_table_and_figure(runs, tmp_path):
     assert [(r["prompt"], r["sampling"], r["il"]) for r in ablation] == [
         ("baseline", "fixed", "off"), ("ihac", "annealed", "policy+value")]
     assert ablation[0]["steps_to_0.9"].endswith("/1)") and "avg_success_rate" in ablation[0]
+    assert all(float(r["teacher_queries"]) > 0 for r in ablation)  # both variants ask the oracle
     sens = _csv(tmp_path / "sensitivity-p.csv")
     assert [r["p"] for r in sens] == ["0.3", "0.6"]
     tokens = _csv(tmp_path / "tokens.csv")
