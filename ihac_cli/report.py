@@ -211,26 +211,18 @@ FLAGGED = ("mixture_ratio", "llm_mode")
 
 
 def _flagged(config: dict[str, Any]) -> str:
-    from .config import TrainConfig, switches_of
+    from .config import TrainConfig, default_llm_mode, switches_of
+
+    sw = switches_of(config)
+    asks = sw is not None and sw.llm and config.get("llm_backend") != "oracle"  # PPO and the oracle: no mode
 
     def effective(field: str, value: Any) -> Any:
-        if field == "llm_mode":  # "" is the method's own mode; the oracle is asked no way at all
-            sw = switches_of(config)
-            if config.get("llm_backend") == "oracle" or sw is None or not sw.llm:  # nor PPO's no teacher
-                return ""
-            return value or _method_llm_mode(config)
+        if field == "llm_mode":  # "" is the method's own mode
+            return (value or default_llm_mode(sw)) if asks else ""
         return value
 
     return ", ".join(f"{f}={config[f]}" for f in FLAGGED
                      if f in config and effective(f, config[f]) != effective(f, getattr(TrainConfig, f)))
-
-
-def _method_llm_mode(config: dict[str, Any]) -> str:
-    """The teacher mode a run's method asks in when ``llm_mode`` is ""."""
-    from .config import default_llm_mode, switches_of
-
-    sw = switches_of(config)
-    return default_llm_mode(sw) if sw is not None else ""
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.
