@@ -1,6 +1,7 @@
 """The Crafter family: the env wrapper (gymnasium API, seeding, upstream's worlds, determinism
 across processes), Trans, the options, the ActionNet, the expert and the encoder."""
 
+import csv
 import hashlib
 import json
 import os
@@ -328,6 +329,31 @@ def test_the_papers_impala_network_reads_the_pixels_the_task_then_renders():
     assert dense.norm.normalized_shape == (128 * 8 * 8,) and net.enc.out_norm.normalized_shape == (256,)
     assert torch.allclose(dense.layer.weight.detach().norm(dim=1), torch.full((256,), 1.4), atol=1e-4)
     assert (cfg.aux_epochs, cfg.aux_value_coef, cfg.aux_kl_coef) == (6, 1.0, 1.0)  # Table 6
+
+
+def test_the_impala_preset_trains_end_to_end_with_its_auxiliary_phase(tmp_path):
+    """`--set network=impala` through `ihac train`: pixels into the ImpalaCNN, IHAC's phase I,
+    then PPO with PPG's auxiliary phase when it is due, and the final test; sizes cut for a CPU."""
+    from typer.testing import CliRunner
+
+    from ihac_cli.cli import app
+
+    result = CliRunner().invoke(app, [
+        "train", "--env", "MSP", "--method", "ihac", "--llm", "oracle", "--seed", "0", "--iterations", "4",
+        "--num-envs", "1", "--quiet", "--runs-dir", str(tmp_path), "--run-name", "impala",
+        "--set", "network=impala", "--set", "hidden=32", "--set", "aux_every=2", "--set", "aux_epochs=1",
+        "--set", "steps_per_iteration=8", "--set", "minibatch_size=8", "--set", "pretrain_fraction=0.5",
+        "--set", "eval_every=4", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1"])
+    assert result.exit_code == 0, result.output
+    run = tmp_path / "impala"
+    config = json.loads((run / "config.json").read_text())
+    assert config["config"]["encoder"] == "impala" and config["config"]["aux_every"] == 2
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert [r["phase"] for r in rows] == ["il", "il", "rl", "rl"]
+    aux = [r["aux_kl"] != "" for r in rows]
+    assert aux == [False, False, False, True], aux  # every 2nd PPO iteration; phase I has no PPO update
+    assert all(np.isfinite(float(r["aux_value_loss"])) for r in rows if r["aux_kl"])
+    assert json.loads((run / "result.json").read_text())["status"] == "finished"
 
 
 def _synthetic(grass: list[tuple[int, int]], pos: tuple[int, int], facing: int, wood: int = 1,
