@@ -48,6 +48,9 @@ def measure(episodes: int, random: float, seed: int = 0) -> dict:
     steps = successes = 0
     for s in range(seed, seed + episodes):
         obs, _ = env.reset(seed=s)
+        # At a reset all that is remembered is in view, so the two readings must agree: a
+        # guard that view_trans still words a state as skills.trans does.
+        assert view_trans(obs) == skills.trans(obs), (view_trans(obs), skills.trans(obs))
         done, info = False, {}
         while not done:
             ours = skills.trans(obs)

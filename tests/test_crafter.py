@@ -339,20 +339,21 @@ def test_the_impala_preset_trains_end_to_end_with_its_auxiliary_phase(tmp_path):
     from ihac_cli.cli import app
 
     result = CliRunner().invoke(app, [
-        "train", "--env", "MSP", "--method", "ihac", "--llm", "oracle", "--seed", "0", "--iterations", "4",
+        "train", "--env", "MSP", "--method", "ihac", "--llm", "oracle", "--seed", "0", "--iterations", "6",
         "--num-envs", "1", "--quiet", "--runs-dir", str(tmp_path), "--run-name", "impala",
         "--set", "network=impala", "--set", "hidden=32", "--set", "aux_every=2", "--set", "aux_epochs=1",
-        "--set", "steps_per_iteration=8", "--set", "minibatch_size=8", "--set", "pretrain_fraction=0.5",
-        "--set", "eval_every=4", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1"])
+        "--set", "steps_per_iteration=8", "--set", "minibatch_size=8", "--set", "pretrain_fraction=0.1",
+        "--set", "eval_every=6", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1"])
     assert result.exit_code == 0, result.output
     run = tmp_path / "impala"
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["encoder"] == "impala" and config["config"]["aux_every"] == 2
     rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert [r["phase"] for r in rows] == ["il", "il", "rl", "rl"]
+    assert [r["phase"] for r in rows] == ["il"] + ["rl"] * 5
     aux = [r["aux_kl"] != "" for r in rows]
-    assert aux == [False, False, False, True], aux  # every 2nd PPO iteration; phase I has no PPO update
-    assert all(np.isfinite(float(r["aux_value_loss"])) for r in rows if r["aux_kl"])
+    # after every 2nd PPO update (iterations 3 and 5), not on even iterations; phase I has none
+    assert aux == [False, False, True, False, True, False], aux
+    assert all(np.isfinite([float(r["aux_value_loss"]), float(r["aux_kl"])]).all() for r in rows if r["aux_kl"])
     assert json.loads((run / "result.json").read_text())["status"] == "finished"
 
 
