@@ -23,22 +23,15 @@ import numpy as np
 
 from ihac_cli.envs import get_task
 from ihac_cli.envs.crafter import skills
-from ihac_cli.envs.crafter.layout import MATERIAL_IDS, OBJECT_IDS, VIEW
+from ihac_cli.envs.crafter.layout import VIEW
 from ihac_cli.evaluate import expert_chooser
-
-NAMES = {**MATERIAL_IDS, **OBJECT_IDS}
 
 
 def view_trans(obs: np.ndarray) -> str:
     """Trans with the materials of the current view instead of the remembered map."""
     state, ids, _ = skills._read(obs)
     (x, y), (hw, hh) = state.pos, (VIEW[0] // 2, VIEW[1] // 2)
-    present = set(np.unique(ids[max(0, x - hw): x + hw + 1, max(0, y - hh): y + hh + 1]).tolist())
-    seen = [n for n in skills.SEEN_ORDER if NAMES[n] in present]
-    held = [f"{state.inventory[n]} {n.replace('_', ' ')}" for n in skills.HELD if state.inventory[n] > 0]
-    text = f"Agent sees {' '.join(seen) if seen else 'nothing'}. You have {', '.join(held) if held else 'nothing'}."
-    status = skills._status(state)
-    return f"{text} {status}" if status else text
+    return skills.describe(state, set(np.unique(ids[max(0, x - hw): x + hw + 1, max(0, y - hh): y + hh + 1]).tolist()))
 
 
 def measure(episodes: int, random: float, seed: int = 0) -> dict:
@@ -48,8 +41,7 @@ def measure(episodes: int, random: float, seed: int = 0) -> dict:
     steps = successes = 0
     for s in range(seed, seed + episodes):
         obs, _ = env.reset(seed=s)
-        # At a reset all that is remembered is in view, so the two readings must agree: a
-        # guard that view_trans still words a state as skills.trans does.
+        # At a reset all that is remembered is in view, so the two readings must agree.
         assert view_trans(obs) == skills.trans(obs), (view_trans(obs), skills.trans(obs))
         done, info = False, {}
         while not done:

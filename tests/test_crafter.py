@@ -348,7 +348,7 @@ def test_the_impala_preset_trains_end_to_end_with_its_auxiliary_phase(tmp_path):
     run = tmp_path / "impala"
     config = json.loads((run / "config.json").read_text())
     assert config["config"]["encoder"] == "impala" and config["config"]["aux_every"] == 2
-    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    rows = list(csv.DictReader((run / "metrics.csv").read_text().splitlines()))
     assert [r["phase"] for r in rows] == ["il"] + ["rl"] * 5
     aux = [r["aux_kl"] != "" for r in rows]
     # after every 2nd PPO update (iterations 3 and 5), not on even iterations; phase I has none

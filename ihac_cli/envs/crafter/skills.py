@@ -139,7 +139,11 @@ def trans(obs: np.ndarray) -> str:
     """``Agent sees grass tree water. You have 1 wood. You are thirsty now.``: the materials
     seen so far and the creatures in view (fixed order), the inventory, the needs."""
     state, ids, _ = _read(obs)
-    present = set(np.unique(ids).tolist())
+    return describe(state, set(np.unique(ids).tolist()))
+
+
+def describe(state: State, present: set[int]) -> str:
+    """Trans's wording of a state whose materials and creatures ``present`` (ids) are named."""
     names = {**MATERIAL_IDS, **OBJECT_IDS}
     seen = [n for n in SEEN_ORDER if names[n] in present]
     held = [f"{state.inventory[n]} {n.replace('_', ' ')}" for n in HELD if state.inventory[n] > 0]
