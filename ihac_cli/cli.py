@@ -261,7 +261,11 @@ def archive(
     runs: Annotated[Path, typer.Argument(help="A directory of runs (or sweeps) made by 'ihac train'.")],
     out_dir: Annotated[Path, typer.Option("--out", help="Where the records go, e.g. results/table1-oracle.")],
 ) -> None:
-    """Copy the small records of finished runs (config.json, eval.csv, result.json, sweep.json) for committing."""
+    """Copy the small records of finished runs (config.json, eval.csv, result.json, sweep.json) for committing.
+
+    The same copy the other way resumes a study on a new machine: 'ihac archive
+    results/<study>/<sweep> --out runs/sweeps/<sweep>', then the sweep runs only what is missing.
+    """
     from .archive import archive as copy_records
 
     copied, in_progress = copy_records(runs, out_dir)

@@ -214,3 +214,24 @@ def test_only_runs_part_of_a_grid(tmp_path):
                          ("env=NoSuch", "unknown env")):
         bad = runner.invoke(app, ["sweep", "--grid", "table1", "--only", only, "--dry-run"])
         assert bad.exit_code == 2 and needle in bad.output and len(bad.output.strip().splitlines()) == 1
+
+
+def test_a_study_archived_on_one_machine_restores_the_sweep_on_another(tmp_path):
+    # A new machine has only the committed records; archiving them back into a sweep directory
+    # must make the sweep skip those runs and run only what is missing.
+    base = ["ablate", "--env", "KIB", "--variant", "Base", "--workers", "1", *TINY]
+    args = [*base, "--seeds", "0-1"]
+    old = tmp_path / "old" / "sw"
+    assert runner.invoke(app, [*args, "--sweep-dir", str(old)]).exit_code == 0
+    study = tmp_path / "results" / "sw"
+    assert runner.invoke(app, ["archive", str(old), "--out", str(study)]).exit_code == 0
+    new = tmp_path / "new" / "sw"
+    restored = runner.invoke(app, ["archive", str(study), "--out", str(new)])
+    assert restored.exit_code == 0 and "archived 2 finished runs" in " ".join(restored.output.split())
+    again = runner.invoke(app, [*args, "--sweep-dir", str(new)])
+    assert again.exit_code == 0 and "2 finished, 0 to run" in " ".join(again.output.split()), again.output
+    grown = runner.invoke(app, [*base, "--seeds", "0-2", "--sweep-dir", str(new)])
+    assert grown.exit_code == 0 and "2 finished, 1 to run" in " ".join(grown.output.split()), grown.output
+    for seed in (0, 1):  # the restored records are the archived ones, untouched by the resumed sweep
+        name = f"Base-seed{seed}"
+        assert (new / name / "result.json").read_bytes() == (old / name / "result.json").read_bytes()
