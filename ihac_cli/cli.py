@@ -428,7 +428,7 @@ def sensitivity(
 def sweep_cmd(
     grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file (base = {...}, grid = {field = [values]}) "
                                                       "or a shipped grid: table1 (5,000 iterations), table1-500, table1-embedded, "
-                                                      "table1-ppo, switch, teacher-quality, nethack, crafter.")],
+                                                      "table1-500-ppo, switch, teacher-quality, nethack, crafter.")],
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
     only: Annotated[list[str] | None, typer.Option("--only", help="Run only part of the grid: FIELD=V1,V2 "

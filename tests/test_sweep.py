@@ -193,13 +193,13 @@ def test_shipped_grids_resolve_by_name(tmp_path):
     assert "sweeps/sweep-table1(80runs)" in flat and "│5000│TwoDoorKey│llm4teach│4│" in flat
     short = runner.invoke(app, ["sweep", "--grid", "table1-500", "--runs-dir", str(tmp_path), "--dry-run"])
     assert short.exit_code == 0 and "(60 runs)" in short.output
-    ppo = runner.invoke(app, ["sweep", "--grid", "table1-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
+    ppo = runner.invoke(app, ["sweep", "--grid", "table1-500-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
     assert ppo.exit_code == 0 and "(20 runs)" in ppo.output
     for name, runs in (("nethack", "(24 runs)"), ("crafter", "(12 runs)")):
         family = runner.invoke(app, ["sweep", "--grid", name, "--runs-dir", str(tmp_path), "--dry-run"])
         assert family.exit_code == 0 and runs in family.output, family.output
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
-    assert missing.exit_code == 2 and "shipped grids: crafter, nethack, switch, table1, table1-500, table1-embedded, table1-ppo, teacher-quality" in missing.output
+    assert missing.exit_code == 2 and "shipped grids: crafter, nethack, switch, table1, table1-500, table1-500-ppo, table1-embedded, teacher-quality" in missing.output
     assert not list(tmp_path.iterdir())
 
 
