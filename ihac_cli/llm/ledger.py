@@ -20,11 +20,12 @@ class LedgerRow:
         return self.prompt_tokens + self.completion_tokens
 
     def add(self, other: LedgerRow) -> None:
-        for f in fields(self):
-            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+        for name in _FIELDS:
+            setattr(self, name, getattr(self, name) + getattr(other, name))
 
 
-COLUMNS = [f.name for f in fields(LedgerRow)] + ["billed_tokens"]
+_FIELDS = tuple(f.name for f in fields(LedgerRow))
+COLUMNS = [*_FIELDS, "billed_tokens"]
 
 
 @dataclass
@@ -33,11 +34,16 @@ class Ledger:
     total: LedgerRow = field(default_factory=LedgerRow)
 
     def record(self, *, sent: bool, prompt_tokens: int, completion_tokens: int, seconds: float = 0.0) -> None:
-        row = LedgerRow(requests=int(sent), cache_hits=int(not sent), seconds=seconds,
-                        requested_tokens=prompt_tokens + completion_tokens)
+        # Called for every teacher query (a cache hit included): plain increments, no row built.
+        row = self.current
+        row.seconds += seconds
+        row.requested_tokens += prompt_tokens + completion_tokens
         if sent:
-            row.prompt_tokens, row.completion_tokens = prompt_tokens, completion_tokens
-        self.current.add(row)
+            row.requests += 1
+            row.prompt_tokens += prompt_tokens
+            row.completion_tokens += completion_tokens
+        else:
+            row.cache_hits += 1
 
     def parse_failure(self) -> None:
         self.current.parse_failures += 1

@@ -38,12 +38,17 @@ class View:
         return self.pos[0] + dx, self.pos[1] + dy
 
 
+_WALKABLE = np.zeros(256, dtype=bool)  # object id -> walkable whatever its state (a door: only open)
+_WALKABLE[[EMPTY, FLOOR, GOAL]] = True
+
+
 def read_view(obs: np.ndarray) -> View:
     obj = obs[:, :, 0]
-    xs, ys = np.nonzero(obj == AGENT)
-    pos = (int(xs[0]), int(ys[0]))
-    state = obs[:, :, 2]
-    passable = (obj == EMPTY) | (obj == FLOOR) | (obj == GOAL) | ((obj == DOOR) & (state == 0))
+    at = int(np.argmax(obj == AGENT))  # the first agent cell in row-major order, as np.nonzero gives
+    pos = divmod(at, obj.shape[1])
+    # One table lookup instead of three comparisons: this runs for every teacher query.
+    passable = _WALKABLE[obj]
+    passable |= (obj == DOOR) & (obs[:, :, 2] == 0)
     passable[pos] = True
     return View(
         obj=obj,

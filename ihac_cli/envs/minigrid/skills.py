@@ -16,12 +16,19 @@ NAME = {KEY: "key", BOX: "box", DOOR: "door"}
 EXPLORE = Option("explore", None, "explore")
 
 
-def _cells(view: View, obj_id: int, obs: np.ndarray) -> list[tuple[int, int]]:
-    mask = view.obj == obj_id
-    if obj_id == DOOR:
-        mask &= obs[:, :, 2] != 0  # an open door is no longer something to act on
-    xs, ys = np.nonzero(mask)
-    return sorted(zip(xs.tolist(), ys.tolist()))
+_ACTABLE = np.zeros(256, dtype=bool)
+_ACTABLE[[KEY, BOX, DOOR]] = True
+
+
+def _cells(view: View, obs: np.ndarray) -> dict[int, list[tuple[int, int]]]:
+    """The known keys, boxes and closed doors, each kind's cells in (x, y) order: one pass over
+    the map (np.nonzero yields row-major order, which is sorted (x, y))."""
+    xs, ys = np.nonzero(_ACTABLE[view.obj])
+    found: dict[int, list[tuple[int, int]]] = {KEY: [], BOX: [], DOOR: []}
+    for x, y, kind, state in zip(xs.tolist(), ys.tolist(), view.obj[xs, ys].tolist(), obs[xs, ys, 2].tolist()):
+        if kind != DOOR or state != 0:  # an open door is no longer something to act on
+            found[kind].append((x, y))
+    return found
 
 
 def _known(obs: np.ndarray) -> tuple[View, dict[int, list[tuple[int, int]]]]:
@@ -36,7 +43,7 @@ def _known_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[View, dict[int, l
     obs = np.frombuffer(data, dtype=np.uint8).reshape(shape)
     view = read_view(obs)
     view.passable.setflags(write=False)
-    return view, {k: _cells(view, k, obs) for k in (KEY, BOX, DOOR)}
+    return view, _cells(view, obs)
 
 
 def _names(kind: int, cells: list[tuple[int, int]]) -> list[str]:
