@@ -15,7 +15,9 @@ lookup. ``--teacher oracle`` times the expert instead (no cache at all).
     python benchmarks/throughput.py --steps 100000
 
 Goals (issue 11): PPO >= 0.5x the raw env ceiling and >= 1.3x SB3; the teacher's per-step
-overhead (1/guided - 1/PPO, per env step) at most half of ihac 0.1's.
+overhead (1/guided - 1/PPO, per env step) at most half of ihac 0.1's. The "env + network"
+row times the network alone (acting and the PPO update at these hyperparameters) and adds it
+to the raw env's step: no PPO with this network and these minibatches gets past it here.
 """
 
 from __future__ import annotations
@@ -47,6 +49,39 @@ def raw_env(task, num_envs: int, steps: int) -> float:
         envs.step(rng.integers(0, task.n_actions, size=num_envs))
         n += num_envs
     return n / (time.perf_counter() - start)
+
+
+def network_floor(task, cfg, steps: int) -> dict[str, float]:
+    """The network's own cost per env step at these hyperparameters, nothing else: ihac's
+    ``PPO.act`` on a batch of ``num_envs`` observations, and ``PPO.update`` (``epochs`` passes
+    of ``minibatch_size`` minibatches, backward, clipping, Adam) over a rollout of real
+    observations. ``env + network`` bounds what any PPO with this network reaches here."""
+    from ihac_cli.algos.ppo import PPO
+
+    torch.set_flush_denormal(True)  # as the trainer does
+    envs = make_vector_env(task, cfg.num_envs)
+    obs, _ = envs.reset(seed=list(range(cfg.num_envs)))
+    algo = PPO(cfg, obs.shape[1:], task.n_actions, task.max_steps)
+    rng = np.random.default_rng(0)
+    rollout = min(algo.buffer.capacity, max(1, 4096 // cfg.num_envs))
+    for _ in range(rollout):  # random actions: the data's content does not change the cost
+        actions = rng.integers(0, task.n_actions, size=cfg.num_envs)
+        next_obs, rewards, terminated, truncated, _ = envs.step(actions)
+        _, logp, _, values, enc = algo.act(obs)
+        algo.buffer.add(enc, torch.from_numpy(actions), logp, values, rewards, terminated | truncated)
+        obs = next_obs
+    algo.buffer.compute_returns_and_advantages(torch.zeros(cfg.num_envs), cfg.gamma, cfg.gae_lambda)
+    acts = max(1, steps // cfg.num_envs)
+    start = time.perf_counter()
+    for _ in range(acts):
+        algo.act(obs)
+    act_us = 1e6 * (time.perf_counter() - start) / (acts * cfg.num_envs)
+    updates = max(1, steps // (rollout * cfg.num_envs))
+    start = time.perf_counter()
+    for _ in range(updates):
+        algo.update()
+    update_us = 1e6 * (time.perf_counter() - start) / (updates * rollout * cfg.num_envs)
+    return {"network_act_us_per_step": act_us, "network_update_us_per_step": update_us}
 
 
 def ihac_ppo(cfg, steps: int) -> float:
@@ -146,6 +181,9 @@ def main() -> None:
     figures = {"env": task.name, "num_envs": args.num_envs, "encoder": cfg.encoder, "steps": args.steps}
     figures["raw_env_steps_per_s"] = raw_env(task, args.num_envs, args.steps)
     figures["ihac_ppo_steps_per_s"] = ihac_ppo(cfg, args.steps)
+    figures.update(network_floor(task, cfg, args.steps))
+    net_us = figures["network_act_us_per_step"] + figures["network_update_us_per_step"]
+    figures["env_plus_network_steps_per_s"] = 1e6 / (1e6 / figures["raw_env_steps_per_s"] + net_us)
     with tempfile.TemporaryDirectory() as cache:
         teacher = {"llm_backend": args.teacher, "llm_cache": cache}
         # Phase I for the whole run: every step asks the teacher and trains with eq. 1.
@@ -170,6 +208,9 @@ def main() -> None:
         print(f"  {label:<34} {value:>9,.0f} steps/s   {ratios}{extra}")
 
     print(f"  {'raw env (random actions)':<34} {raw:>9,.0f} steps/s")
+    row("env + network alone (a bound)", figures["env_plus_network_steps_per_s"],
+        f"   network {figures['network_act_us_per_step']:,.0f} us/step acting"
+        f" + {figures['network_update_us_per_step']:,.0f} updating")
     row("ihac PPO training", figures["ihac_ppo_steps_per_s"], "   (goals: >= 0.5x raw env, >= 1.3x SB3)")
     for name, label in (("ihac_phase1", f"IHAC phase I ({args.teacher} teacher)"),
                         ("llm4teach", f"LLM4Teach ({args.teacher} teacher)")):
