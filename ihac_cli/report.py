@@ -469,13 +469,27 @@ def sensitivity_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
     return out
 
 
+def _quality_runs(frame: pd.DataFrame) -> pd.DataFrame:
+    """The teacher-quality study's runs: those with systematic noise, joined by any run made
+    elsewhere (Table 1's) of one of its noiseless experiments: at ε = 0 the noise kind is inert,
+    so such a run has the same setting. A setting and seed counts once, the study's own first."""
+    if frame.empty or "teacher_noise_kind" not in frame:
+        return frame.iloc[0:0]
+    mine = frame[frame["teacher_noise_kind"] == "systematic"]
+    noiseless = set(mine.loc[mine["teacher_noise"] == 0, "setting"])
+    joined = frame[(frame["teacher_noise"] == 0) & frame["setting"].isin(noiseless)
+                   & (frame["teacher_noise_kind"] != "systematic")]
+    both = pd.concat([mine, joined])
+    return both[~both.duplicated(subset=["setting", "seed"], keep="first")]
+
+
 def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
     """The teacher-quality curve: runs with systematic teacher noise, per task × method × ε:
     the noisy teacher's measured agreement with the expert, final success, env steps to 0.9."""
     rows = []
-    if frame.empty or "teacher_noise_kind" not in frame:
+    mine = _quality_runs(frame)
+    if mine.empty:
         return rows
-    mine = frame[frame["teacher_noise_kind"] == "systematic"]
     for (task, method, eps), setting, g in _experiments(mine, ["env", "method", "teacher_noise"]):
         agree = g["agreement_steps"].dropna() if "agreement_steps" in g else []
         rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "epsilon": f"{eps:g}",
@@ -534,9 +548,9 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     written = []
-    if frame.empty or "teacher_noise_kind" not in frame:
+    mine = _quality_runs(frame).copy()
+    if mine.empty:
         return written
-    mine = frame[frame["teacher_noise_kind"] == "systematic"].copy()
     if "agreement_steps" not in mine:
         mine["agreement_steps"] = np.nan
     exact = (mine["teacher_noise"] == 0) & (mine["teacher"] == "oracle")

@@ -299,6 +299,20 @@ def test_the_teacher_quality_curve(tmp_path):
     assert rows[1]["flipped_in_training"] == f"{met['flipped']}/{met['met']}"
     assert json.loads((root / "ihac-0" / "result.json").read_text())["noise_prompts"] is None
     assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
+    # Noiseless runs made elsewhere (Table 1's, uniform noise kind) join the ε = 0 points: a new
+    # seed adds to them, the same seed counts once; a noisy uniform run never joins.
+    import shutil
+
+    for name, seed, eps in (("llmxhrl-0", 1, 0.0), ("ihac-0", 0, 0.0), ("ihac-0.5", 1, 0.5)):
+        run = root / "table1" / f"{name}-seed{seed}"
+        shutil.copytree(root / name, run)
+        meta = json.loads((run / "config.json").read_text())
+        meta["config"].update(seed=seed, teacher_noise=eps, teacher_noise_kind="uniform")
+        (run / "config.json").write_text(json.dumps(meta))
+    again = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out2")])
+    assert again.exit_code == 0, again.output
+    seeds = {(r["method"], r["epsilon"]): r["seeds"] for r in _csv(tmp_path / "out2" / "teacher-quality.csv")}
+    assert seeds == {("IHAC", "0"): "1", ("IHAC", "0.5"): "1", ("LLMxHRL", "0"): "2", ("LLMxHRL", "0.5"): "1"}
 
 
 def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):
