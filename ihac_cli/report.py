@@ -498,8 +498,18 @@ def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
                      "wrong_prompts": _wrong_prompts(g, _exact(g, eps)),
                      "flipped_in_training": _flipped(g, eps),
                      "final_success_rate": _ms(g["final_success_rate"].dropna()),
-                     STEPS_TO: _steps_to_success(g)})
+                     STEPS_TO: _steps_to_success(g), **_per_seed(g)})
     return rows
+
+
+def _per_seed(g: pd.DataFrame) -> dict[str, str]:
+    """Each seed's final success and env steps to the first 0.9 ("never" where it did not get
+    there), in seed order: with few prompts, which ones are wrong differs by seed."""
+    ordered = g.sort_values("seed")
+    steps = ordered[STEPS_TO] if STEPS_TO in ordered else pd.Series(np.nan, index=ordered.index)
+    return {"seeds_run": ", ".join(str(int(x)) for x in ordered["seed"]),
+            "final_success_per_seed": ", ".join(f"{x:g}" for x in ordered["final_success_rate"]),
+            f"{STEPS_TO}_per_seed": ", ".join("never" if pd.isna(x) else f"{x / 1000:.0f}k" for x in steps)}
 
 
 def _exact(g: pd.DataFrame, eps: float) -> bool:

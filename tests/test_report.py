@@ -313,6 +313,9 @@ def test_the_teacher_quality_curve(tmp_path):
     assert again.exit_code == 0, again.output
     seeds = {(r["method"], r["epsilon"]): r["seeds"] for r in _csv(tmp_path / "out2" / "teacher-quality.csv")}
     assert seeds == {("IHAC", "0"): "1", ("IHAC", "0.5"): "1", ("LLMxHRL", "0"): "2", ("LLMxHRL", "0.5"): "1"}
+    joined = next(r for r in _csv(tmp_path / "out2" / "teacher-quality.csv") if r["method"] == "LLMxHRL" and r["epsilon"] == "0")
+    final = json.loads((root / "llmxhrl-0" / "result.json").read_text())["final_test"]["success_rate"]
+    assert joined["seeds_run"] == "0, 1" and joined["final_success_per_seed"] == f"{final:g}, {final:g}"
 
 
 def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):
