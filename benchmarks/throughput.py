@@ -219,6 +219,12 @@ def main() -> None:
     if sb3:
         row("SB3 PPO training", sb3)
     if args.json:
+        from importlib import metadata
+
+        figures["versions"] = rundir.versions()
+        if not args.skip_sb3:
+            figures["versions"]["stable-baselines3"] = metadata.version("stable-baselines3")
+        figures["git"] = rundir.git_commit()
         args.json.write_text(json.dumps(figures, indent=2))
 
 
