@@ -67,7 +67,8 @@ def network_floor(task, cfg, steps: int) -> dict[str, float]:
     for _ in range(rollout):  # random actions: the data's content does not change the cost
         actions = rng.integers(0, task.n_actions, size=cfg.num_envs)
         next_obs, rewards, terminated, truncated, _ = envs.step(actions)
-        _, logp, _, values, enc = algo.act(obs)
+        out = algo.act(obs)  # ihac < 0.4 returns (actions, logp, values, enc), later ones add log mu
+        logp, values, enc = out[1], out[-2], out[-1]
         algo.buffer.add(enc, torch.from_numpy(actions), logp, values, rewards, terminated | truncated)
         obs = next_obs
     algo.buffer.compute_returns_and_advantages(torch.zeros(cfg.num_envs), cfg.gamma, cfg.gae_lambda)
@@ -81,6 +82,7 @@ def network_floor(task, cfg, steps: int) -> dict[str, float]:
     for _ in range(updates):
         algo.update()
     update_us = 1e6 * (time.perf_counter() - start) / (updates * rollout * cfg.num_envs)
+    envs.close()
     return {"network_act_us_per_step": act_us, "network_update_us_per_step": update_us}
 
 

@@ -472,13 +472,18 @@ def sensitivity_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
 def _quality_runs(frame: pd.DataFrame) -> pd.DataFrame:
     """The teacher-quality study's runs: those with systematic noise, joined by any run made
     elsewhere (Table 1's) of one of its noiseless experiments: at ε = 0 the noise kind is inert,
-    so such a run has the same setting. A setting and seed counts once, the study's own first."""
+    so such a run has the same setting. Only seeds the study ran for that task, method and
+    teacher join, so every ε averages the same seeds; a setting and seed counts once, the
+    study's own run first. (A joined run of a model teacher has no agreement measured.)"""
     if frame.empty or "teacher_noise_kind" not in frame:
         return frame.iloc[0:0]
     mine = frame[frame["teacher_noise_kind"] == "systematic"]
     noiseless = set(mine.loc[mine["teacher_noise"] == 0, "setting"])
+    key = ["env", "method", "teacher", "seed"]
+    seeds = set(map(tuple, mine[key].itertuples(index=False)))
     joined = frame[(frame["teacher_noise"] == 0) & frame["setting"].isin(noiseless)
                    & (frame["teacher_noise_kind"] != "systematic")]
+    joined = joined[[tuple(k) in seeds for k in joined[key].itertuples(index=False)]]
     both = pd.concat([mine, joined])
     return both[~both.duplicated(subset=["setting", "seed"], keep="first")]
 

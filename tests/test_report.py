@@ -299,23 +299,38 @@ def test_the_teacher_quality_curve(tmp_path):
     assert rows[1]["flipped_in_training"] == f"{met['flipped']}/{met['met']}"
     assert json.loads((root / "ihac-0" / "result.json").read_text())["noise_prompts"] is None
     assert (tmp_path / "out" / "teacher-quality-KeyInBox.png").read_bytes().startswith(b"\x89PNG")
-    # Noiseless runs made elsewhere (Table 1's, uniform noise kind) join the ε = 0 points: a new
-    # seed adds to them, the same seed counts once; a noisy uniform run never joins.
+    # Noiseless runs made elsewhere (Table 1's, uniform noise kind) join the ε = 0 points, for the
+    # seeds the study ran: a seed it lacks at ε = 0 adds to them, the same seed counts once (the
+    # study's own run), another seed, another setting or a noisy uniform run never joins.
     import shutil
 
-    for name, seed, eps in (("llmxhrl-0", 1, 0.0), ("ihac-0", 0, 0.0), ("ihac-0.5", 1, 0.5)):
-        run = root / "table1" / f"{name}-seed{seed}"
+    def copy(name: str, where: str, edit: dict, success: float | None = None) -> None:
+        run = root / where
         shutil.copytree(root / name, run)
         meta = json.loads((run / "config.json").read_text())
-        meta["config"].update(seed=seed, teacher_noise=eps, teacher_noise_kind="uniform")
+        meta["config"].update(edit)
         (run / "config.json").write_text(json.dumps(meta))
+        if success is not None:
+            result = json.loads((run / "result.json").read_text())
+            result["final_test"]["success_rate"] = success
+            (run / "result.json").write_text(json.dumps(result))
+
+    copy("llmxhrl-0.5", "study/llmxhrl-0.5-seed1", {"seed": 1})  # the study's seed 1, at ε = 0.5
+    uniform = {"teacher_noise": 0.0, "teacher_noise_kind": "uniform"}
+    copy("llmxhrl-0", "table1/llmxhrl-seed1", {**uniform, "seed": 1})  # joins
+    copy("llmxhrl-0", "table1/llmxhrl-seed2", {**uniform, "seed": 2})  # a seed the study lacks
+    copy("llmxhrl-0", "table1/llmxhrl-longer-seed1", {**uniform, "seed": 1, "iterations": 3})  # another setting
+    copy("ihac-0", "table1/ihac-seed0", {**uniform, "seed": 0}, success=0.123)  # the study's own wins
+    copy("ihac-0.5", "table1/ihac-noisy-seed0", {"teacher_noise_kind": "uniform"})  # noisy: never joins
     again = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out2")])
     assert again.exit_code == 0, again.output
-    seeds = {(r["method"], r["epsilon"]): r["seeds"] for r in _csv(tmp_path / "out2" / "teacher-quality.csv")}
-    assert seeds == {("IHAC", "0"): "1", ("IHAC", "0.5"): "1", ("LLMxHRL", "0"): "2", ("LLMxHRL", "0.5"): "1"}
-    joined = next(r for r in _csv(tmp_path / "out2" / "teacher-quality.csv") if r["method"] == "LLMxHRL" and r["epsilon"] == "0")
+    rows = {(r["method"], r["epsilon"]): r for r in _csv(tmp_path / "out2" / "teacher-quality.csv")}
+    assert {k: r["seeds_run"] for k, r in rows.items()} == {
+        ("IHAC", "0"): "0", ("IHAC", "0.5"): "0", ("LLMxHRL", "0"): "0, 1", ("LLMxHRL", "0.5"): "0, 1"}
+    own = json.loads((root / "ihac-0" / "result.json").read_text())["final_test"]["success_rate"]
+    assert rows[("IHAC", "0")]["final_success_per_seed"] == f"{own:g}" and own != 0.123
     final = json.loads((root / "llmxhrl-0" / "result.json").read_text())["final_test"]["success_rate"]
-    assert joined["seeds_run"] == "0, 1" and joined["final_success_per_seed"] == f"{final:g}, {final:g}"
+    assert rows[("LLMxHRL", "0")]["final_success_per_seed"] == f"{final:g}, {final:g}"
 
 
 def test_a_real_teachers_agreement_is_measured_at_zero_noise_too(tmp_path):

@@ -44,7 +44,10 @@ _WALKABLE[[EMPTY, FLOOR, GOAL]] = True
 
 def read_view(obs: np.ndarray) -> View:
     obj = obs[:, :, 0]
-    at = int(np.argmax(obj == AGENT))  # the first agent cell in row-major order, as np.nonzero gives
+    agent = obj == AGENT
+    at = int(np.argmax(agent))  # the first agent cell in row-major order, as np.nonzero gives
+    if not agent.flat[at]:
+        raise ValueError("a memory map without the agent")
     pos = divmod(at, obj.shape[1])
     # One table lookup instead of three comparisons: this runs for every teacher query.
     passable = _WALKABLE[obj]
