@@ -35,15 +35,22 @@ def _known(obs: np.ndarray) -> tuple[View, dict[int, list[tuple[int, int]]]]:
     """The agent's view and the known keys, boxes and doors of a memory map. Trans, options,
     the expert and the ActionNet all read the same state within a step, so the last few
     answers are kept (keyed by the map's bytes; the arrays they hold are read-only)."""
-    return _known_bytes(obs.tobytes(), obs.shape)
+    return _read(obs)[:2]
+
+
+def _read(obs: np.ndarray) -> tuple[View, dict[int, list[tuple[int, int]]], tuple[Option, ...]]:
+    """(view, known objects, options offered) of a memory map."""
+    return _read_bytes(obs.tobytes(), obs.shape)
 
 
 @functools.lru_cache(maxsize=32)
-def _known_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[View, dict[int, list[tuple[int, int]]]]:
+def _read_bytes(data: bytes, shape: tuple[int, ...]) -> tuple[View, dict[int, list[tuple[int, int]]],
+                                                              tuple[Option, ...]]:
     obs = np.frombuffer(data, dtype=np.uint8).reshape(shape)
     view = read_view(obs)
     view.passable.setflags(write=False)
-    return view, _cells(view, obs)
+    known = _cells(view, obs)
+    return view, known, _offered(view, known)  # the teacher and the expert both ask for the options
 
 
 def _names(kind: int, cells: list[tuple[int, int]]) -> list[str]:
@@ -63,7 +70,10 @@ def trans(obs: np.ndarray) -> str:
 
 def options(obs: np.ndarray) -> list[Option]:
     """The options offered in a state, in a fixed order; ``explore`` is always offered."""
-    view, known = _known(obs)
+    return list(_read(obs)[2])
+
+
+def _offered(view: View, known: dict[int, list[tuple[int, int]]]) -> tuple[Option, ...]:
     offered = [EXPLORE]
     if view.carrying == 0:
         for name, cell in zip(_names(KEY, known[KEY]), known[KEY]):
@@ -74,7 +84,7 @@ def options(obs: np.ndarray) -> list[Option]:
         offered.append(Option("open", cell, f"go to {name}, open {name}"))
     if view.carrying:
         offered.append(Option("drop", None, f"drop {NAME.get(view.carrying, 'object')}"))
-    return offered
+    return tuple(offered)
 
 
 def text_options(text: str) -> list[str]:
@@ -130,8 +140,7 @@ def action_net(option: Option, obs: np.ndarray) -> np.ndarray:
 def expert(obs: np.ndarray) -> Option:
     """The hand-written ideal teacher: get the key (from the box if need be), then open the
     nearest door; explore while what is needed has not been seen."""
-    view, known = _known(obs)
-    offered = options(obs)
+    view, known, offered = _read(obs)
 
     def pick(kind: str, cells: list[tuple[int, int]]) -> Option:
         x, y = view.pos
