@@ -260,7 +260,8 @@ def _setting_label(config: dict[str, Any], varying: list[str]) -> str:
 
 def distinct_runs(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, str]]]:
     """The runs with one row per experiment and seed: a run repeating another's setting and
-    seed (the same experiment run in two studies) counts once, the first by path. Returns the
+    seed (the same experiment run in two studies) counts once, the first in the frame's order
+    (runs are collected by path). Returns the
     rows kept and (left-out path, kept path) pairs."""
     if frame.empty:
         return frame, []
@@ -481,11 +482,9 @@ def _quality_runs(frame: pd.DataFrame) -> pd.DataFrame:
     noiseless = set(mine.loc[mine["teacher_noise"] == 0, "setting"])
     key = ["env", "method", "teacher", "seed"]
     seeds = set(map(tuple, mine[key].itertuples(index=False)))
-    joined = frame[(frame["teacher_noise"] == 0) & frame["setting"].isin(noiseless)
-                   & (frame["teacher_noise_kind"] != "systematic")]
+    joined = frame[(frame["teacher_noise"] == 0) & frame["setting"].isin(noiseless)]
     joined = joined[[tuple(k) in seeds for k in joined[key].itertuples(index=False)]]
-    both = pd.concat([mine, joined])
-    return both[~both.duplicated(subset=["setting", "seed"], keep="first")]
+    return distinct_runs(pd.concat([mine, joined]))[0]  # the study's own rows come first
 
 
 def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
