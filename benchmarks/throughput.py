@@ -36,7 +36,8 @@ from ihac_cli import rundir
 from ihac_cli.algos.networks import ActorCritic
 from ihac_cli.config import TrainConfig, resolve_config
 from ihac_cli.envs import get_task
-from ihac_cli.trainer import make_vector_env, train
+from ihac_cli.runstate import make_vector_env
+from ihac_cli.trainer import train
 
 
 def raw_env(task, num_envs: int, steps: int) -> float:

@@ -29,11 +29,11 @@ import numpy as np
 import torch
 from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 
-from ihac_cli.algos.ihac import distill_coef
 from ihac_cli.algos.ppo import PPO, RolloutState
 from ihac_cli.config import resolve_config
 from ihac_cli.envs import get_task
-from ihac_cli.trainer import env_seeds, make_teacher
+from ihac_cli.runstate import env_seeds
+from ihac_cli.trainer import make_teacher
 
 
 def _merge_infos(parts: list[dict[str, Any]], sizes: list[int]) -> dict[str, Any]:
@@ -151,7 +151,7 @@ def measure(kind: str, args: argparse.Namespace) -> dict[str, float]:
         stats = algo.collect(envs, state, teacher, 0.0)
         t_collect += time.perf_counter() - t
         t = time.perf_counter()
-        algo.update(distill_coef(cfg, it))  # LLM4Teach's distillation term; 0 for PPO
+        algo.update(cfg.method_plugin.distill_coef(cfg, it))  # LLM4Teach's distillation term; 0 for PPO
         t_update += time.perf_counter() - t
         steps += stats.steps
         returns += stats.returns

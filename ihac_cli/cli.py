@@ -15,7 +15,8 @@ from rich.console import Console
 from rich.table import Table
 
 from . import rundir
-from .config import METHODS, parse_overrides, resolve_config
+from .config import parse_overrides, resolve_config
+from .methods import method_names, proposed, variant_names
 from .envs import get_task
 from .errors import UserError
 
@@ -72,7 +73,7 @@ NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or
 @user_errors
 def train(
     env: Annotated[str | None, typer.Option("--env", "-e", help="Task: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (or SDK/TDK/KIB/RBK) [default: SimpleDoorKey].")] = None,
-    method: Annotated[str | None, typer.Option(help=f"Algorithm: {', '.join(METHODS)} [default: ppo].")] = None,
+    method: Annotated[str | None, typer.Option(help=f"Algorithm: {', '.join(method_names())} [default: ppo].")] = None,
     seed: Annotated[int | None, typer.Option(min=0, help="Random seed; 0 is a seed like any other [default: 0].")] = None,
     iterations: Annotated[int | None, Positive(help="Training iterations [default: 200].")] = None,
     num_envs: Annotated[int | None, Positive("--num-envs", help="Parallel envs [default: 8].")] = None,
@@ -120,7 +121,7 @@ def train(
     else:
         overrides = parse_overrides(set_ or [])
         if variant and method is None:
-            method = "ihac"
+            method = proposed().name
         llm_fields = {"variant": variant, "llm_backend": llm, "llm_mode": llm_mode, "llm_model": llm_model,
                       "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
                       "llm_on_miss": llm_on_miss, "llm_allow_insecure": llm_allow_insecure or None,
@@ -197,45 +198,23 @@ def _print_eval(title: str, stats: dict[str, Any], as_json: bool, outcomes: tupl
 @user_errors
 def eval_(
     run_dir: Annotated[Path, typer.Argument(help="A run directory made by 'ihac train'.")],
-    episodes: Annotated[int, Positive(help="Episodes to play.")] = 100,
-    checkpoint: Annotated[str, typer.Option(help="Which checkpoint: best or latest.")] = "best",
-    seed: Annotated[int | None, typer.Option(min=0, help="First episode seed [default: the run's final test set, as in result.json].")] = None,
-    deterministic: Annotated[bool, typer.Option(help="Argmax actions instead of sampling.")] = False,
+    episodes: Annotated[int | None, Positive(help="Episodes to play [default: the run's final_eval_episodes].")] = None,
+    checkpoint: Annotated[str, typer.Option(help="Which checkpoint: latest (result.json's final_test) or best "
+                                                 "(its best_test).")] = "latest",
+    seed: Annotated[int | None, typer.Option(min=0, help="First episode seed [default: the run's final test set].")] = None,
+    deterministic: Annotated[bool | None, typer.Option("--deterministic/--sample", help="Argmax actions, or sample "
+                                                       "them [default: as the run evaluated].")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
-    """Evaluate a run's best or latest checkpoint on held-out seeds."""
-    import torch
+    """Evaluate a run's latest or best checkpoint on held-out layouts. With no options it plays
+    the run's own final test exactly (result.json's final_test; --checkpoint best: best_test)."""
+    from .evaluate import final_test, load_policy
 
-    from .algos.networks import ActorCritic
-    from .evaluate import evaluate_policy, final_seeds
-
-    if checkpoint not in ("best", "latest"):
-        raise UserError(f"--checkpoint must be 'best' or 'latest', got {checkpoint!r}")
-    cfg = rundir.load_run_config(run_dir)
-    path = run_dir / (rundir.BEST if checkpoint == "best" else rundir.LATEST_WEIGHTS)
-    if not path.exists():
-        raise UserError(f"{run_dir} has no {checkpoint} checkpoint yet; train longer or use --checkpoint "
-                        f"{'latest' if checkpoint == 'best' else 'best'}")
-    try:
-        # Weights only: a run directory from elsewhere is data, never code to execute.
-        state = torch.load(path, weights_only=True)
-        net_state = state["net"]
-    except Exception as exc:
-        raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
-                        "it was not written by 'ihac train'") from None
-    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
-    probe = task.make_env()
-    net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
-                      critic=cfg.switches.critic)
-    probe.close()
-    try:
-        net.load_state_dict(net_state)
-    except (RuntimeError, TypeError) as exc:
-        raise UserError(f"checkpoint {path} does not fit the run's network ({str(exc).splitlines()[0]})") from None
-    seeds = final_seeds(cfg.eval_seed, episodes) if seed is None else [seed + k for k in range(episodes)]
-    stats = evaluate_policy(task, net, seeds, deterministic, sample_seed=cfg.seed)
+    cfg, task, net, iteration = load_policy(run_dir, checkpoint)
+    stats = final_test(cfg, task, net, episodes, seed, deterministic)
+    n = stats.pop("test_episodes")
     _print_eval(f"{cfg.env} {cfg.method} seed {cfg.seed} ({checkpoint} checkpoint, iteration "
-                f"{state.get('iteration', '?')})", {"episodes": episodes, **stats}, as_json, task.outcomes)
+                f"{iteration if iteration is not None else '?'})", {"episodes": n, **stats}, as_json, task.outcomes)
 
 
 @app.command()
@@ -295,8 +274,8 @@ def report(
         raise UserError(f"{runs} is not a directory; pass --runs DIR with run directories made by 'ihac train'")
     if env:
         env = get_task(env).name
-    if method and method.lower() not in METHODS:
-        raise UserError(f"unknown --method {method!r}; valid: {', '.join(METHODS)}")
+    if method and method.lower() not in method_names():
+        raise UserError(f"unknown --method {method!r}; valid: {', '.join(method_names())}")
     chosen = [f.strip().lower() for f in formats.split(",") if f.strip()]
     bad = sorted(set(chosen) - {"csv", "md", "json"})
     if bad or not chosen:
@@ -395,7 +374,7 @@ def ablate(
 
     seed_list = sweep.parse_seeds(seeds)
     runs = sweep.ablation_grid(list(variant or []), seed_list)
-    variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: sweep.VARIANTS.index(v))
+    variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: variant_names().index(v))
     _sweep_common("ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
                   iterations, workers, dry_run, set_, llm, executor, ray_address)
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import math
 from dataclasses import asdict, dataclass, fields
 from functools import lru_cache
 from importlib import resources
@@ -17,64 +16,7 @@ from typing import Any
 from .algos.networks import ENCODERS
 from .envs import get_task
 from .errors import UserError
-
-METHODS = ("ppo", "ihac", "ihac+", "llm4teach", "llmxhrl")
-VARIANTS = ("Base", "NP", "NP+NS", "NP+NS+IL", "NP+NS+IL+TV")
-
-
-@dataclass(frozen=True)
-class Switches:
-    """How a method uses π_LLM (DESIGN §2); methods and ablation variants are sets of these."""
-
-    llm: bool  # queries the teacher at all
-    prompt: str  # ihac (title, description, examples) | baseline (observation + options only)
-    sampling: str  # none (student acts) | fixed (mixture with lambda_fixed) | annealed
-    il: str  # off | policy (eq. 1 policy term only) | policy+value (eq. 1): phase I
-    distill: bool  # LLM4Teach's ks * CE(π_LLM, π_θ) term in the PPO loss
-    critic: str  # v (state value) | q (Q over actions; V = Σ π Q in PPO)
-
-
-METHOD_SWITCHES = {
-    "ppo": Switches(llm=False, prompt="ihac", sampling="none", il="off", distill=False, critic="v"),
-    "ihac": Switches(llm=True, prompt="ihac", sampling="annealed", il="policy+value", distill=False, critic="q"),
-    "llm4teach": Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v"),
-    "llmxhrl": Switches(llm=True, prompt="baseline", sampling="fixed", il="off", distill=False, critic="v"),
-}
-# IHAC with the anchor KL at the switch (beyond the paper; docs/results.md, "IHAC's hand-over"):
-# IHAC's switches, and the config values of method_defaults.
-METHOD_SWITCHES["ihac+"] = METHOD_SWITCHES["ihac"]
-
-
-def method_defaults(method: str, iterations: int, pretrain_fraction: float) -> dict[str, Any]:
-    """Config values a method brings beyond its switches (overridable with ``--set``). ihac+:
-    phase II starts with KL(π_θ ‖ π_phase-I) at coefficient 1, decaying linearly to 0 over as
-    many iterations as phase I had (500 at the paper's 5,000)."""
-    if method == "ihac+":
-        return {"anchor_kl_coef": 1.0, "anchor_kl_iterations": max(1, math.ceil(pretrain_fraction * iterations))}
-    return {}
-
-
-# Paper §4.5 (KeyInBox ablation): Base = LLM×HRL; NP adds IHAC's prompt; NP+NS anneals the
-# sampling for the whole run (no IL phase); NP+NS+IL adds phase I with the policy term only
-# (critic untouched); NP+NS+IL+TV is IHAC.
-VARIANT_SWITCHES = {
-    "Base": METHOD_SWITCHES["llmxhrl"],
-    "NP": dataclasses.replace(METHOD_SWITCHES["llmxhrl"], prompt="ihac"),
-    "NP+NS": dataclasses.replace(METHOD_SWITCHES["llmxhrl"], prompt="ihac", sampling="annealed"),
-    "NP+NS+IL": dataclasses.replace(METHOD_SWITCHES["ihac"], il="policy"),
-    "NP+NS+IL+TV": METHOD_SWITCHES["ihac"],
-}
-
-
-def switches_of(config: dict) -> Switches | None:
-    """A run record's switches (its variant's, else its method's; None for an unknown one)."""
-    return VARIANT_SWITCHES.get(config.get("variant") or "") or METHOD_SWITCHES.get(config.get("method"))
-
-
-def default_llm_mode(switches: Switches) -> str:
-    """How a method asks the teacher unless told: LLM4Teach samples answers (it distils their
-    frequencies, as the paper's LLM4Teach), the others score the options."""
-    return "sample" if switches.distill else "score"
+from .methods import Method, Switches, get_method, method_names
 
 
 @dataclass
@@ -158,30 +100,34 @@ class TrainConfig:
     llm_max_retries: int = 4  # retries of transient server failures before giving up
 
     @property
+    def method_plugin(self) -> Method:
+        return get_method(self.method)
+
+    @property
     def switches(self) -> Switches:
-        return VARIANT_SWITCHES[self.variant] if self.variant else METHOD_SWITCHES[self.method]
+        return self.method_plugin.switches_for(self.variant)
 
     @property
     def resolved_llm_mode(self) -> str:
-        return self.llm_mode or default_llm_mode(self.switches)
+        return self.llm_mode or self.method_plugin.llm_mode(self.switches)
 
     def il_iterations(self) -> int:
         """Iterations in phase I (0 for methods without an IL phase)."""
-        if self.switches.il == "off":
-            return 0
-        return max(1, math.ceil(self.pretrain_fraction * self.iterations))
+        return self.method_plugin.il_iterations(self)
 
     def validate(self) -> TrainConfig:
         """Canonicalise names and reject values that cannot work, with a one-line reason."""
         self.env = get_task(self.env).name
-        if self.method not in METHODS:
-            raise UserError(f"unknown method {self.method!r}; valid methods: {', '.join(METHODS)}")
+        method = get_method(self.method)
         if self.variant:
-            match = {v.lower(): v for v in VARIANTS}.get(self.variant.lower())
+            owners = [get_method(n) for n in method_names() if get_method(n).variants]
+            variants = [v for m in owners for v in m.variants]
+            match = {v.lower(): v for v in variants}.get(self.variant.lower())
             if match is None:
-                raise UserError(f"unknown variant {self.variant!r}; valid variants: {', '.join(VARIANTS)}")
-            if self.method != "ihac":
-                raise UserError(f"--variant is an ablation of ihac; it does not apply to --method {self.method}")
+                raise UserError(f"unknown variant {self.variant!r}; valid variants: {', '.join(variants)}")
+            if match not in method.variants:
+                owner = next(m.name for m in owners if match in m.variants)
+                raise UserError(f"--variant is an ablation of {owner}; it does not apply to --method {self.method}")
             self.variant = match
         if not 0 < self.pretrain_fraction < 1:
             raise UserError(f"pretrain_fraction (p) must be in (0, 1), got {self.pretrain_fraction}")
@@ -365,6 +311,6 @@ def resolve_config(**explicit: Any) -> TrainConfig:
     network = task.networks.get(given.get("network", ""), {})  # an unknown name fails in validate()
     values = {**family_preset(task.family), **task.preset_overrides, **network, **given}
     base = dataclasses.replace(TrainConfig(), **values)
-    values = {**method_defaults(base.method, base.iterations, base.pretrain_fraction), **values}
+    values = {**get_method(base.method).defaults(base.iterations, base.pretrain_fraction), **values}
     values["env"] = task.name
     return dataclasses.replace(TrainConfig(), **values).validate()

@@ -1,24 +1,34 @@
-"""Evaluation on held-out layouts: a trained policy, or the expert driving the ActionNet.
+"""Evaluation on held-out layouts: the one place the evaluation protocol lives.
 
-The evaluation protocol (README, "Evaluation protocol"): every held-out layout is a reset
+The trainer's periodic evaluations, its best-checkpoint rule and its final tests, and
+``ihac eval``, all call this module (``periodic_evaluation``, ``is_better``, ``final_tests``,
+``load_policy``); a policy, or the expert driving the ActionNet, plays the episodes.
+
+The evaluation protocol (docs/manual.md, "Evaluation protocol"): every held-out layout is a reset
 seed ``eval_seed + k``. The first ``FINAL_RANGE`` of them are the fixed final test set
 (``final_eval_episodes`` of them are played by every run at its end, for the last and the
 best checkpoint, so methods are compared on the same layouts); the evaluations during
 training draw ``eval_episodes`` layouts afresh from the rest, deterministically from the
 (run seed, iteration), as the paper's "5 randomly generated testing seeds". No training
-episode starts from a seed in this range (``trainer.env_seeds``).
+episode starts from a seed in this range (``runstate.env_seeds``).
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from .envs import Task
-from .errors import env_calls
+from .errors import UserError, env_calls
+
+if TYPE_CHECKING:
+    from .algos.networks import ActorCritic
+    from .config import TrainConfig
 
 #: Seeds eval_seed + [0, FINAL_RANGE) hold the final test set; periodic evaluations draw from
 #: eval_seed + [FINAL_RANGE, HELD_OUT_RANGE).
@@ -147,3 +157,92 @@ def expert_chooser(task: Task) -> Callable[[np.ndarray], int]:
         return int(np.argmax(task.action_net(task.expert(obs), obs)))
 
     return choose
+
+
+# --- the protocol: what a run plays, when, and which checkpoint counts ---------------------
+def final_sample_seed(run_seed: int) -> int:
+    """The action-sampling seed of a run's final test (distinct from every periodic one)."""
+    return run_seed * 100_003 + 99_991
+
+
+def periodic_evaluation(cfg: TrainConfig, task: Task, net: torch.nn.Module, iteration: int) -> dict[str, float]:
+    """The evaluation after ``iteration``: ``eval_episodes`` layouts drawn afresh, reproducibly."""
+    return evaluate_policy(task, net, periodic_seeds(cfg.eval_seed, cfg.seed, iteration, cfg.eval_episodes),
+                           cfg.eval_deterministic, sample_seed=cfg.seed * 100_003 + iteration)
+
+
+def is_better(new: dict[str, Any], best: dict[str, Any] | None) -> bool:
+    """The best-checkpoint rule: higher success, ties broken by higher return."""
+    if best is None:
+        return True
+    return (new["success_rate"], new["avg_return"]) > (best["success_rate"], best["avg_return"])
+
+
+def final_test(cfg: TrainConfig, task: Task, net: torch.nn.Module, episodes: int | None = None,
+               first_seed: int | None = None, deterministic: bool | None = None) -> dict[str, float]:
+    """The fixed final test set (``final_eval_episodes`` layouts, the same for every run with
+    this eval_seed) as the run plays it; ``ihac eval`` may change the set and the sampling."""
+    n = cfg.final_eval_episodes if episodes is None else episodes
+    seeds = final_seeds(cfg.eval_seed, n) if first_seed is None else [first_seed + k for k in range(n)]
+    det = cfg.eval_deterministic if deterministic is None else deterministic
+    return {**evaluate_policy(task, net, seeds, det, final_sample_seed(cfg.seed)), "test_episodes": len(seeds)}
+
+
+def build_net(cfg: TrainConfig, task: Task) -> ActorCritic:
+    """The run's network, untrained (its shape from a probe env)."""
+    from .algos.networks import ActorCritic
+
+    probe = task.make_env()
+    shape = probe.observation_space.shape
+    probe.close()
+    return ActorCritic(shape, task.n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
+
+
+def load_weights(path: Path, net: torch.nn.Module) -> int | None:
+    """Load a weights file into ``net``; returns the iteration it was saved at. Weights only:
+    a run directory from elsewhere is data, never code to execute."""
+    try:
+        state = torch.load(path, weights_only=True)
+        net_state = state["net"]
+    except Exception as exc:
+        raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
+                        "it was not written by 'ihac train'") from None
+    try:
+        net.load_state_dict(net_state)
+    except (RuntimeError, TypeError) as exc:
+        raise UserError(f"checkpoint {path} does not fit the run's network ({str(exc).splitlines()[0]})") from None
+    return state.get("iteration")
+
+
+def load_policy(run_dir: Path, checkpoint: str = "latest") -> tuple[TrainConfig, Task, ActorCritic, int | None]:
+    """A run's config, its task as configured, and the network of its ``best`` or ``latest``
+    checkpoint with the iteration it was saved at."""
+    from . import rundir
+    from .envs import get_task
+
+    if checkpoint not in ("best", "latest"):
+        raise UserError(f"--checkpoint must be 'best' or 'latest', got {checkpoint!r}")
+    run_dir = Path(run_dir)
+    cfg = rundir.load_run_config(run_dir)
+    path = run_dir / (rundir.BEST if checkpoint == "best" else rundir.LATEST_WEIGHTS)
+    if not path.exists():
+        raise UserError(f"{run_dir} has no {checkpoint} checkpoint yet; train longer or use --checkpoint "
+                        f"{'latest' if checkpoint == 'best' else 'best'}")
+    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
+    net = build_net(cfg, task)
+    iteration = load_weights(path, net)
+    return cfg, task, net, iteration
+
+
+def final_tests(cfg: TrainConfig, task: Task, net: torch.nn.Module, best_path: Path, iteration: int,
+                env_steps: int, best: dict[str, Any] | None) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The last and the best checkpoint on the final test set (result.json's ``final_test`` and
+    ``best_test``); the best is the last where no other evaluation beat it."""
+    final = {"checkpoint": "latest", "iteration": iteration, "env_steps": env_steps, **final_test(cfg, task, net)}
+    best_iter = (best or {}).get("iteration")
+    if best_iter is None or best_iter == iteration or not best_path.exists():
+        return final, {**final, "checkpoint": "best"}
+    best_net = build_net(cfg, task)
+    load_weights(best_path, best_net)
+    return final, {"checkpoint": "best", "iteration": best_iter, "env_steps": best["env_steps"],
+                   **final_test(cfg, task, best_net)}

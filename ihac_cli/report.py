@@ -26,9 +26,9 @@ from . import rundir
 from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
+from .methods import label_of, proposed
 from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, runs_frame
 
-METHOD_LABEL = {"ihac": "IHAC", "ihac+": "IHAC+", "llm4teach": "LLM4Teach", "llmxhrl": "LLMxHRL", "ppo": "PPO"}
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
 
 
@@ -53,7 +53,7 @@ class Run:
 
     @property
     def label(self) -> str:
-        name = METHOD_LABEL.get(self.config["method"], self.config["method"])
+        name = label_of(self.config["method"])
         return name if self.teacher == "-" else f"{name} ({self.teacher.split(':')[0]})"
 
 
@@ -211,14 +211,15 @@ FLAGGED = ("mixture_ratio", "llm_mode")
 
 
 def _flagged(config: dict[str, Any]) -> str:
-    from .config import TrainConfig, default_llm_mode, switches_of
+    from .config import TrainConfig
+    from .methods import get_method, switches_of
 
     sw = switches_of(config)
     asks = sw is not None and sw.llm and config.get("llm_backend") != "oracle"  # PPO and the oracle: no mode
 
     def effective(field: str, value: Any) -> Any:
         if field == "llm_mode":  # "" is the method's own mode
-            return (value or default_llm_mode(sw)) if asks else ""
+            return (value or get_method(config["method"]).llm_mode(sw)) if asks else ""
         return value
 
     return ", ".join(f"{f}={config[f]}" for f in FLAGGED
@@ -316,7 +317,7 @@ def results_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
         columns = _columns(family)
         rows = out.setdefault(table, [])
         for (task, method, teacher), setting, g in _experiments(family, ["env", "method", "teacher"]):
-            label = METHOD_LABEL.get(method, method)
+            label = label_of(method)
             p = paper.loc[(table, task, label)].dropna().to_dict() if (table, task, label) in paper.index else {}
             rows.append({"task": task, "method": label, "teacher": teacher,
                          "iterations": str(g["iterations"].iloc[0]), "setting": setting,
@@ -338,7 +339,7 @@ def tokens_table(frame: pd.DataFrame) -> list[dict[str, str]]:
                for c in ("requests", "cache_hits", "billed_tokens", "requested_tokens")}
         asked = led["requests"] + led["cache_hits"]
         hit_rate = (led["cache_hits"] / asked.where(asked > 0)).fillna(0)
-        rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "teacher": teacher,
+        rows.append({"task": task, "method": label_of(method), "teacher": teacher,
                      "iterations": str(g["iterations"].iloc[0]), "setting": setting, "seeds": str(len(g)),
                      "requests": f"{np.mean(led['requests']):.0f}", "cache_hit_rate": f"{np.mean(hit_rate):.3f}",
                      "tokens_billed": f"{np.mean(led['billed_tokens']):.0f}",
@@ -359,16 +360,16 @@ def relative_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     plain = frame[~frame["sweep_kind"].isin(OWN_TABLE_KINDS) & (frame["variant"].fillna("") == "")]
     for (task, teacher), g in sorted(plain.groupby(["env", "teacher"], sort=False), key=lambda kg: _order(kg[0])):
         by_method = {m: mg for m, mg in ((m, _one_setting(mg)) for m, mg in g.groupby("method")) if mg is not None}
-        if "ihac" not in by_method:
+        if proposed().name not in by_method:
             continue
-        ours = by_method["ihac"]
-        key = (ours["table"].iloc[0], task, "IHAC")
+        ours = by_method[proposed().name]
+        key = (ours["table"].iloc[0], task, proposed().label)
         p = paper.loc[key].dropna().to_dict() if key in paper.index else {}
-        for method in ("llmxhrl", "llm4teach"):
+        for method in proposed().compared_with:
             if method not in by_method:
                 continue
             base = by_method[method]
-            label = METHOD_LABEL[method]
+            label = label_of(method)
             flag = _flagged(json.loads(base["setting"].iloc[0]))
             ihac_ok, base_ok = ours["final_success_rate"].mean(), base["final_success_rate"].mean()
             ihac_tok = ours["llm_requested_tokens"].fillna(0).mean() if "llm_requested_tokens" in ours else 0.0
@@ -432,15 +433,15 @@ def _sweep_runs(runs: list[Run], kind: str) -> list[Run]:
 def ablation_table(frame: pd.DataFrame) -> list[dict[str, str]]:
     """Per sweep: variants × metrics with the components each enables (the paper's Figures 7
     and 8). Each sweep is its own experiment, so two ablations of one task stay apart."""
-    from .config import VARIANT_SWITCHES, VARIANTS
+    from .methods import proposed, variant_names
 
     rows = []
     mine = frame[frame["sweep_kind"] == "ablate"] if not frame.empty else frame
     if mine.empty:
         return rows
-    mine = mine.assign(order=[VARIANTS.index(v) for v in mine["variant"]])
+    mine = mine.assign(order=[variant_names().index(v) for v in mine["variant"]])
     for (sweep, task, _, variant), setting, g in _experiments(mine, ["sweep_dir", "env", "order", "variant"]):
-        sw = VARIANT_SWITCHES[variant]
+        sw = proposed().variants[variant]
         rows.append({"sweep": sweep, "task": task, "variant": variant, "prompt": sw.prompt, "sampling": sw.sampling,
                      "il": sw.il, "setting": setting, **_study_row(g)})
     return rows
@@ -496,7 +497,7 @@ def teacher_quality(frame: pd.DataFrame) -> list[dict[str, str]]:
         return rows
     for (task, method, eps), setting, g in _experiments(mine, ["env", "method", "teacher_noise"]):
         agree = g["agreement_steps"].dropna() if "agreement_steps" in g else []
-        rows.append({"task": task, "method": METHOD_LABEL.get(method, method), "epsilon": f"{eps:g}",
+        rows.append({"task": task, "method": label_of(method), "epsilon": f"{eps:g}",
                      "setting": setting, "seeds": str(len(g)),
                      "agreement": _ms(agree, 3) if len(agree) else ("1.000 ± 0.000" if _exact(g, eps) else ""),
                      "wrong_prompts": _wrong_prompts(g, _exact(g, eps)),
@@ -576,7 +577,7 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
             stats = g.groupby("teacher_noise").agg(success=("final_success_rate", "mean"),
                                                    success_sd=("final_success_rate", lambda x: np.std(x)),
                                                    steps=(STEPS_TO, "mean"))
-            label = METHOD_LABEL.get(method, method) + (f" ({teacher})" if teachers else "")
+            label = label_of(method) + (f" ({teacher})" if teachers else "")
             x = stats.index.to_numpy()
             bars = axes[0, 0].errorbar(x, stats["success"], yerr=stats["success_sd"], marker="o", label=label,
                                        capsize=3)
@@ -735,7 +736,7 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
 
     figures += plot_teacher_quality(frame, out_dir)
-    for kind, label_of in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
+    for kind, run_label in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
-            figures += plot_curves(sweep_runs, out_dir, label_of, name=sweep_dir, smooth=smooth)
+            figures += plot_curves(sweep_runs, out_dir, run_label, name=sweep_dir, smooth=smooth)
     return {"found": found, "tables": tables, "figures": figures, "frame": frame}

@@ -57,7 +57,7 @@ def setting_of(config: dict[str, Any]) -> str:
 def _ppo_on_mixture(config: dict[str, Any]) -> bool:
     """Whether a run's PPO updates see actions from the mixture (LLM×HRL, NP, NP+NS; IHAC's
     phase I imitates instead, and the others' students act alone)."""
-    from .config import switches_of
+    from .methods import switches_of
 
     sw = switches_of(config)
     return sw is None or (sw.sampling != "none" and sw.il == "off")

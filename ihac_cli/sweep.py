@@ -14,8 +14,9 @@ from pathlib import Path
 from typing import Any
 
 from . import rundir
-from .config import VARIANTS, resolve_config
+from .config import resolve_config
 from .errors import UserError
+from .methods import proposed, variant_names
 
 #: --param name -> (config field, parser of one value)
 SENSITIVITY = {
@@ -83,18 +84,18 @@ def parse_values(param: str, text: str) -> list[tuple[str, float]]:
 
 
 def ablation_grid(variants: list[str], seeds: list[int]) -> list[SweepRun]:
-    canon = {v.lower(): v for v in VARIANTS}
+    canon = {v.lower(): v for v in variant_names()}
     picked = []
-    for v in variants or list(VARIANTS):
+    for v in variants or list(variant_names()):
         if v.lower() not in canon:
-            raise UserError(f"unknown variant {v!r}; valid variants: {', '.join(VARIANTS)}")
+            raise UserError(f"unknown variant {v!r}; valid variants: {', '.join(variant_names())}")
         picked.append(canon[v.lower()])
-    return [SweepRun(f"{v}-seed{s}", {"method": "ihac", "variant": v, "seed": s}) for v in picked for s in seeds]
+    return [SweepRun(f"{v}-seed{s}", {"method": proposed().name, "variant": v, "seed": s}) for v in picked for s in seeds]
 
 
 def sensitivity_grid(param: str, values: list[tuple[str, float]], seeds: list[int]) -> list[SweepRun]:
     field = SENSITIVITY[param]
-    return [SweepRun(f"{param}={label.replace(':', '-')}-seed{s}", {"method": "ihac", field: value, "seed": s})
+    return [SweepRun(f"{param}={label.replace(':', '-')}-seed{s}", {"method": proposed().name, field: value, "seed": s})
             for label, value in values for s in seeds]
 
 

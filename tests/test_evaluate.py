@@ -18,7 +18,7 @@ from ihac_cli.evaluate import (
     periodic_seeds,
     summarize,
 )
-from ihac_cli.trainer import env_seeds
+from ihac_cli.runstate import env_seeds
 
 runner = CliRunner()
 

@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch import nn
 
-from ihac_cli.algos.ihac import distill_coef, eq1_loss, sampling_lambda
+from ihac_cli.algos.ihac import eq1_loss
 from ihac_cli.algos.ppo import PPO, mixture
 from ihac_cli.config import TrainConfig, resolve_config
 
@@ -69,20 +69,20 @@ def test_eq1_gradients_reach_only_the_online_network_and_policy_only_spares_the_
 def test_lambda_schedule():
     ihac = resolve_config(method="ihac", iterations=100)  # p = 0.10 -> 10 IL iterations
     assert ihac.il_iterations() == 10
-    assert [sampling_lambda(ihac, i) for i in (0, 9, 10, 50)] == [1.0, 1.0, 0.0, 0.0]
+    assert [ihac.method_plugin.sampling_lambda(ihac, i) for i in (0, 9, 10, 50)] == [1.0, 1.0, 0.0, 0.0]
     annealed = resolve_config(method="ihac", variant="NP+NS", iterations=100)  # whole run, × .99 every 10
-    assert [sampling_lambda(annealed, i) for i in (0, 9, 10, 25, 99)] == pytest.approx(
+    assert [annealed.method_plugin.sampling_lambda(annealed, i) for i in (0, 9, 10, 25, 99)] == pytest.approx(
         [1.0, 1.0, 0.99, 0.99**2, 0.99**9])
-    assert sampling_lambda(resolve_config(method="llmxhrl"), 77) == 0.5
-    assert sampling_lambda(resolve_config(method="ppo"), 0) == 0.0
-    assert sampling_lambda(resolve_config(method="llm4teach"), 0) == 0.0
+    assert resolve_config(method="llmxhrl").method_plugin.sampling_lambda(resolve_config(method="llmxhrl"), 77) == 0.5
+    assert resolve_config(method="ppo").method_plugin.sampling_lambda(resolve_config(method="ppo"), 0) == 0.0
+    assert resolve_config(method="llm4teach").method_plugin.sampling_lambda(resolve_config(method="llm4teach"), 0) == 0.0
 
 
 def test_llm4teach_distillation_weight_schedule():
     cfg = resolve_config(method="llm4teach")
-    assert distill_coef(cfg, 0) == 10.0 and distill_coef(cfg, 1) == pytest.approx(9.995)
-    assert distill_coef(cfg, 1000) == pytest.approx(5.0) and distill_coef(cfg, 10**6) == 0.1
-    assert distill_coef(resolve_config(method="ihac"), 0) == 0.0
+    assert cfg.method_plugin.distill_coef(cfg, 0) == 10.0 and cfg.method_plugin.distill_coef(cfg, 1) == pytest.approx(9.995)
+    assert cfg.method_plugin.distill_coef(cfg, 1000) == pytest.approx(5.0) and cfg.method_plugin.distill_coef(cfg, 10**6) == 0.1
+    assert resolve_config(method="ihac").method_plugin.distill_coef(resolve_config(method="ihac"), 0) == 0.0
 
 
 def test_guided_actions_store_the_students_and_the_behaviour_log_probability():
@@ -116,10 +116,11 @@ def test_phase_two_critic_is_the_phase_one_q_head():
 def test_each_teacher_query_is_asked_once_across_rollouts():
     """Phase I asks about s' at a rollout's end; the next rollout's first step reuses that
     answer instead of asking (and counting) it again."""
+    from ihac_cli.algos.ppo import RolloutState
     from ihac_cli.algos.teacher import Teacher
     from ihac_cli.envs import get_task
     from ihac_cli.llm.gateway import Gateway, LLMSettings
-    from ihac_cli.trainer import RolloutState, env_seeds, make_vector_env
+    from ihac_cli.runstate import env_seeds, make_vector_env
 
     task = get_task("SDK")
     cfg = dataclasses.replace(TrainConfig(), method="ihac", num_envs=3, trajectories_per_iteration=2).validate()

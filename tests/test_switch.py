@@ -13,7 +13,7 @@ from ihac_cli.algos.ppo import PPO, RolloutState
 from ihac_cli.cli import app
 from ihac_cli.config import TrainConfig
 from ihac_cli.envs import get_task
-from ihac_cli.trainer import env_seeds, make_vector_env
+from ihac_cli.runstate import env_seeds, make_vector_env
 
 runner = CliRunner()
 

@@ -26,25 +26,6 @@ from .buffer import RolloutBuffer
 from .networks import ActorCritic
 
 
-def sampling_lambda(cfg: TrainConfig, iteration: int) -> float:
-    """λ for the iteration about to run (0-based): λ_0 · decay^(iteration // interval) when
-    annealed, lambda_fixed for LLM×HRL's fixed mixture, 0 when the student acts alone.
-    IHAC samples from the mixture in phase I only."""
-    sw = cfg.switches
-    if sw.sampling == "none" or (sw.il != "off" and iteration >= cfg.il_iterations()):
-        return 0.0
-    if sw.sampling == "fixed":
-        return cfg.lambda_fixed
-    return cfg.lambda_init * cfg.lambda_decay ** (iteration // cfg.lambda_interval)
-
-
-def distill_coef(cfg: TrainConfig, iteration: int) -> float:
-    """LLM4Teach's ks: from ks_init down by ks_step per iteration, never below ks_min."""
-    if not cfg.switches.distill:
-        return 0.0
-    return max(cfg.ks_min, cfg.ks_init - cfg.ks_step * iteration)
-
-
 def kl(p_log: torch.Tensor, q_log: torch.Tensor) -> torch.Tensor:
     """KL(p || q) row-wise from log-probabilities."""
     return (p_log.exp() * (p_log - q_log)).sum(-1)

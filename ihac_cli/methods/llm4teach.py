@@ -1,0 +1,14 @@
+"""LLM4Teach (Zhou et al. 2023): the student acts; PPO plus a decaying distillation term
+ks · CE(π_LLM, π_θ) towards the teacher's (sampled) answer frequencies, asked every step."""
+
+from __future__ import annotations
+
+from .base import Method, Switches
+
+
+class LLM4Teach(Method):
+    name = "llm4teach"
+    label = "LLM4Teach"
+    summary = "PPO + distillation to the teacher's answers every step (a baseline)"
+    switches = Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v")
+    order = 30

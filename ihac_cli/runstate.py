@@ -1,0 +1,145 @@
+"""A run's state between iterations, and how it saves and restores itself.
+
+The checkpoint (``checkpoints/latest.pt``) holds everything that determines the rest of a run:
+weights, optimizer, random generators, the pickled envs mid-episode, unfinished episode
+stats, the progress counters and the method's own memory, so a resumed run produces exactly
+the rows the uninterrupted run would have produced.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+
+from . import rundir
+from .algos.ppo import PPO, RolloutState
+from .algos.teacher import Teacher
+from .config import TrainConfig
+from .envs import Task
+from .errors import UserError, env_calls
+from .evaluate import HELD_OUT_RANGE
+from .llm.ledger import LedgerRow
+
+TeacherFactory = Callable[[], "Teacher | None"]
+
+
+def env_seeds(seed: int, n: int, held_out: tuple[int, int] | None = None) -> list[int]:
+    """Distinct, reproducible per-env seeds (seed 0 is a seed like any other), none inside the
+    ``held_out`` range [lo, hi) of evaluation layouts."""
+    out = []
+    for child in np.random.SeedSequence(seed).spawn(n):
+        value = int(child.generate_state(1)[0])
+        while held_out and held_out[0] <= value < held_out[1]:
+            value = int(child.spawn(1)[0].generate_state(1)[0])
+        out.append(value)
+    return out
+
+
+def make_vector_env(task: Task, n: int, envs: list | None = None) -> SyncVectorEnv:
+    fns = [task.make_env] * n if envs is None else [lambda e=e: e for e in envs]
+    # SAME_STEP: an ended env is reset inside step() and its final obs is in the info, which
+    # is what bootstrapping on truncation needs.
+    return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.SAME_STEP)
+
+
+@dataclass
+class RunProgress:
+    """The counters and records of a run so far (saved in the checkpoint as a plain dict)."""
+
+    iteration: int = 0
+    env_steps: int = 0
+    episodes: int = 0
+    elapsed: float = 0.0
+    best: dict[str, Any] | None = None
+    last_eval: dict[str, Any] | None = None
+    ledger: dict[str, Any] | None = None  # the LLM ledger's totals so far
+    noise_met: dict[str, bool] | None = None  # systematic noise: prompts met -> top option changed
+    memory: dict[str, Any] = field(default_factory=dict)  # the method's own state (a curriculum's)
+
+
+@dataclass
+class RunState:
+    """Everything a run carries from one iteration to the next."""
+
+    cfg: TrainConfig
+    run_dir: Path
+    algo: PPO
+    envs: SyncVectorEnv
+    rollout: RolloutState
+    teacher: Teacher | None
+    progress: RunProgress
+    metrics: list[dict[str, Any]]
+    evals: list[dict[str, Any]]
+
+    @classmethod
+    def start(cls, cfg: TrainConfig, task: Task, run_dir: Path, make_teacher: TeacherFactory,
+              algo: PPO | None = None) -> RunState:
+        # The network first (it seeds torch), then the teacher, then the envs: this order is
+        # part of what a seed means, so records made before stay reproducible.
+        algo = algo or PPO(cfg, _obs_shape(task), task.n_actions, task.max_steps)
+        teacher = make_teacher()
+        envs = make_vector_env(task, cfg.num_envs)
+        with env_calls():
+            obs, _ = envs.reset(seed=env_seeds(cfg.seed, cfg.num_envs, (cfg.eval_seed, cfg.eval_seed + HELD_OUT_RANGE)))
+        rollout = RolloutState(obs=obs, ep_return=np.zeros(cfg.num_envs, np.float32),
+                               ep_length=np.zeros(cfg.num_envs, np.int64))
+        return cls(cfg, Path(run_dir), algo, envs, rollout, teacher, RunProgress(), [], [])
+
+    @classmethod
+    def restore(cls, cfg: TrainConfig, task: Task, run_dir: Path, make_teacher: TeacherFactory) -> RunState:
+        """The state of the last checkpoint (a fresh start where none was written yet)."""
+        run_dir = Path(run_dir)
+        algo = PPO(cfg, _obs_shape(task), task.n_actions, task.max_steps)
+        rundir.remove_stale_temps(run_dir)  # a SIGKILL mid-write leaves its temp file behind
+        path = run_dir / rundir.LATEST
+        if not path.exists():
+            return cls.start(cfg, task, run_dir, make_teacher, algo)
+        teacher = make_teacher()
+        try:
+            ckpt = torch.load(path, weights_only=False)
+        except Exception as exc:  # a torn file cannot happen (atomic), a foreign one can
+            raise UserError(f"checkpoint {path} cannot be read ({exc.__class__.__name__}); "
+                            "the run cannot be resumed") from None
+        algo.load_state_dict(ckpt["algo"])
+        progress = RunProgress(**ckpt["progress"])
+        if teacher is not None and progress.ledger:
+            teacher.gateway.ledger.total = LedgerRow(**{k: progress.ledger[k] for k in LedgerRow.__dataclass_fields__})
+        if teacher is not None and teacher.noise_met is not None:
+            # A checkpoint of an older ihac kept no count: report none rather than a partial one.
+            teacher.noise_met = dict(progress.noise_met) if progress.noise_met is not None else None
+        # Rows written after the checkpoint are recomputed identically; drop them.
+        metrics = [r for r in rundir.read_csv(run_dir / rundir.METRICS) if int(r["iteration"]) <= progress.iteration]
+        evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= progress.iteration]
+        return cls(cfg, run_dir, algo, make_vector_env(task, cfg.num_envs, ckpt["envs"]), ckpt["rollout"], teacher,
+                   progress, metrics, evals)
+
+    def save(self, metric_columns: list[str], eval_columns: list[str]) -> None:
+        """CSVs first, then the checkpoint: on resume, rows beyond it are simply dropped."""
+        prog, teacher = self.progress, self.teacher
+        if teacher is not None and teacher.noise_met is not None:
+            prog.noise_met = dict(teacher.noise_met)
+        rundir.atomic_write_csv(self.run_dir / rundir.METRICS, self.metrics, metric_columns)
+        rundir.atomic_write_csv(self.run_dir / rundir.EVAL, self.evals, eval_columns)
+        rundir.atomic_torch_save(self.run_dir / rundir.LATEST_WEIGHTS, {"net": self.algo.net.state_dict(),
+                                                                        "iteration": prog.iteration})
+        rundir.atomic_torch_save(self.run_dir / rundir.LATEST, {
+            "algo": self.algo.state_dict(), "envs": self.envs.envs, "rollout": self.rollout,
+            "progress": prog.__dict__,
+        })
+
+    def save_best(self) -> None:
+        rundir.atomic_torch_save(self.run_dir / rundir.BEST, {"net": self.algo.net.state_dict(),
+                                                              "iteration": self.progress.iteration})
+
+
+def _obs_shape(task: Task) -> tuple[int, ...]:
+    probe = task.make_env()
+    shape = probe.observation_space.shape
+    probe.close()
+    return shape

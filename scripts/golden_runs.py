@@ -1,0 +1,97 @@
+"""Short fixed-seed runs of every method on every family, to check a refactor changes nothing.
+
+    python scripts/golden_runs.py record DIR          # run the matrix into DIR
+    python scripts/golden_runs.py compare OLD NEW     # the records, bit for bit (timings dropped)
+
+Record before a change and after it, on the same machine: floats differ across CPU kinds, so
+these records are never committed as expected values. What is compared: metrics.csv and eval.csv
+without their timing columns, and result.json without its times.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import sys
+from pathlib import Path
+
+MINIGRID = {"env": "SimpleDoorKey", "iterations": 10, "eval_every": 5, "eval_episodes": 3, "final_eval_episodes": 20,
+            "pretrain_fraction": 0.3, "checkpoint_every": 5}
+NETHACK = {"env": "LavaCross", "iterations": 4, "eval_every": 2, "eval_episodes": 2, "final_eval_episodes": 5,
+           "pretrain_fraction": 0.5, "checkpoint_every": 2}
+CRAFTER = {"env": "MakeStonePickaxe", "iterations": 3, "num_envs": 2, "steps_per_iteration": 64, "minibatch_size": 32,
+           "eval_every": 1, "eval_episodes": 1, "final_eval_episodes": 2, "pretrain_fraction": 0.34,
+           "checkpoint_every": 1, "aux_every": 2}
+GUIDED = ("ihac", "ihac+", "llm4teach", "llmxhrl")
+
+MATRIX: list[tuple[str, dict]] = [
+    *((f"minigrid-{m}", {**MINIGRID, "method": m}) for m in ("ppo", *GUIDED)),
+    *((f"minigrid-ihac-{v}", {**MINIGRID, "method": "ihac", "variant": v}) for v in ("NP+NS", "NP+NS+IL")),
+    ("minigrid-llm4teach-answers", {**MINIGRID, "method": "llm4teach", "llm_backend": "answers:smollm2-135m", "llm_on_miss": "uniform"}),
+    ("minigrid-ihac-answers", {**MINIGRID, "method": "ihac", "llm_backend": "answers:smollm2-135m", "llm_on_miss": "uniform"}),
+    *((f"nethack-{m}", {**NETHACK, "method": m}) for m in ("ppo", *GUIDED)),
+    *((f"crafter-{m}", {**CRAFTER, "method": m}) for m in ("ppo", *GUIDED)),
+]
+TIMING = {"steps_per_second", "time_s", "llm_seconds"}
+RESULT_TIMING = {"train_time_s", "train_steps_per_second"}
+
+
+def record(out: Path) -> None:
+    from ihac_cli.config import resolve_config
+    from ihac_cli.trainer import train
+
+    for name, fields in MATRIX:
+        run_dir = out / name
+        if (run_dir / "result.json").exists():
+            continue
+        base = {"llm_backend": "oracle", "seed": 3, "llm_cache": "", **fields}
+        cfg = resolve_config(**base)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1, sort_keys=True))
+        train(cfg, run_dir, progress=False)
+        print(name, "done", flush=True)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as fh:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(fh)]
+
+
+def _result(path: Path) -> dict:
+    data = json.loads(path.read_text())
+    return {k: v for k, v in data.items() if k not in RESULT_TIMING and k != "llm"} | {
+        "llm": {k: v for k, v in (data.get("llm") or {}).items() if k not in TIMING and k != "seconds"}}
+
+
+def _common(x: dict, other: dict) -> dict:
+    return {k: _common(v, other[k]) if isinstance(v, dict) and isinstance(other[k], dict) else v
+            for k, v in x.items() if k in other}
+
+
+def compare(old: Path, new: Path) -> int:
+    bad = 0
+    for name, _ in MATRIX:
+        a, b = old / name, new / name
+        for fname, read in (("metrics.csv", _rows), ("eval.csv", _rows), ("result.json", _result)):
+            x, y = read(a / fname), read(b / fname)
+            # Columns and keys added since the old record are not compared.
+            if isinstance(x, list):
+                common = set(x[0]) & set(y[0]) if x and y else set()
+                x = [{k: r[k] for k in common} for r in x]
+                y = [{k: r[k] for k in common} for r in y]
+            else:
+                x, y = _common(x, y), _common(y, x)
+            if json.dumps(x, sort_keys=True) != json.dumps(y, sort_keys=True):  # NaN equals NaN here
+                bad += 1
+                print(f"DIFFERS {name}/{fname}")
+    print(f"{len(MATRIX)} runs compared, {bad} files differ")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "record":
+        record(Path(sys.argv[2]))
+    elif len(sys.argv) == 4 and sys.argv[1] == "compare":
+        sys.exit(compare(Path(sys.argv[2]), Path(sys.argv[3])))
+    else:
+        sys.exit(__doc__)
