@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import functools
-import json
 import os
 import sys
 from collections.abc import Callable
@@ -180,8 +179,8 @@ def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
 
 
 def _print_eval(title: str, stats: dict[str, Any], as_json: bool, outcomes: tuple[str, ...] = ()) -> None:
-    if as_json:
-        typer.echo(json.dumps(stats, sort_keys=True))
+    if as_json:  # strict JSON: avg_steps_success of an evaluation without a success is null, not NaN
+        typer.echo(rundir.strict_json(stats, sort_keys=True))
         return
     table = Table(title=title)
     for col in ("episodes", "success rate", "avg steps", "avg steps (successes)", "avg return"):
@@ -293,8 +292,8 @@ def report(
         raise UserError(f"no finished runs under {runs}" + (" matching the filters" if env or method or sweep else "")
                         + "; train some with 'ihac train'")
     if to_stdout:  # for scripting: every non-empty table as Markdown, nothing written
-        typer.echo("\n".join(f"## {name}\n\n{rep.to_markdown(rows)}" for name, rows in built["tables"].items() if rows),
-                   nl=False)
+        typer.echo("\n".join([*(f"## {name}\n\n{rep.to_markdown(rows)}" for name, rows in built["tables"].items() if rows),
+                              *(f"{line}\n" for line in found.footer)]), nl=False)
         return
     for name, rows in built["tables"].items():
         if rows:
@@ -470,8 +469,8 @@ def llm_ask(
     dist = gw.option_distribution(task, text, labels, template=prompt)
     totals = gw.ledger.totals()
     if as_json:
-        typer.echo(json.dumps({"task": task.name, "observation": text, "teacher": gw.name, "mode": llm_mode,
-                               "distribution": dict(zip(labels, map(float, dist))), "ledger": totals}))
+        typer.echo(rundir.strict_json({"task": task.name, "observation": text, "teacher": gw.name, "mode": llm_mode,
+                                       "distribution": dict(zip(labels, map(float, dist))), "ledger": totals}))
         return
     table = Table(title=f"{task.name}: {text}  ({gw.name}, {llm_mode}, {prompt} prompt)")
     table.add_column("option")
@@ -566,7 +565,7 @@ def llm_agree(
         raise UserError(f"--teacher-noise-kind must be uniform or systematic, got {noise_kind!r}")
     stats = agreement(gw, task, episodes, seed, template=prompt, noise=(teacher_noise, noise_kind, noise_seed))
     if as_json:
-        typer.echo(json.dumps(stats))
+        typer.echo(rundir.strict_json(stats))
         return
     led = stats["ledger"]
     out.print(f"{task.name}, teacher {stats['teacher']} ({stats['mode']}, {prompt} prompt), "

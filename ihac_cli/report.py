@@ -27,7 +27,7 @@ from .config import with_added_fields
 from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
 from .methods import label_of, proposed
-from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, runs_frame
+from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, record_problem, runs_frame
 
 SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
 
@@ -64,6 +64,8 @@ class Collection:
     skipped: list[tuple[Path, str]] = field(default_factory=list)
     #: Things worth knowing that do not keep a run out (e.g. runs of several ihac versions).
     notes: list[str] = field(default_factory=list)
+    #: Lines the Markdown tables end with: the runs left out and why (``build`` sets them).
+    footer: list[str] = field(default_factory=list)
 
 
 def _schema_mismatch(config: dict[str, Any]) -> str:
@@ -139,6 +141,10 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         except (ValueError, KeyError, TypeError) as exc:
             out.skipped.append((path, f"unreadable results ({exc.__class__.__name__}: {exc})"))
             continue
+        problem = record_problem(meta["config"], result, evals)
+        if problem:  # a NaN would drop out of a mean (and inf pass 0.9) while the row counts the seed
+            out.skipped.append((path, problem))
+            continue
         out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))
         versions.setdefault(written_by, []).append(path)
     if len(versions) > 1:
@@ -200,7 +206,7 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
         labelled = [(_flagged(configs[s]) if len(settings) == 1 else _setting_label(configs[s], varying), g)
                     for s, g in settings.items()]
         for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0] != "default", lg[0])):
-            out.append((k if isinstance(k, tuple) else (k,), label, g))
+            out.append((k if isinstance(k, tuple) else (k,), label, g.assign(setting_label=label)))
     return out
 
 
@@ -271,17 +277,36 @@ def distinct_runs(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, st
     return frame[~repeated], list(zip(frame["path"][repeated], first[repeated]))
 
 
+#: While ``build`` makes its tables: the cells that average fewer runs than their row's seeds
+#: (a value the protocol allows to be "not available", e.g. ``avg_steps_success`` of a run
+#: whose final test had no successful episode), for one note beside the tables.
+_partial: list[str] | None = None
+
+
+def _averaged(g: pd.DataFrame, values: Any, column: str) -> Any:
+    """``values`` (g's non-missing ones), noting a cell that averages fewer of them than g has runs."""
+    if _partial is not None and 0 < len(values) < len(g):
+        first = g.iloc[0]
+        who = " ".join(str(x) for x in (first.get("env"), first.get("variant") or first.get("label")) if x)
+        where = [f"{first['iterations']} it"] + [str(x) for x in (first.get("sweep_dir"), first.get("setting_label"))
+                                                  if isinstance(x, str) and x]
+        entry = f"{who} [{', '.join(where)}] {column} {len(values)}/{len(g)}"
+        if entry not in _partial:
+            _partial.append(entry)
+    return values
+
+
 def _metric_row(g: pd.DataFrame, columns: tuple[ReportColumn, ...]) -> dict[str, str]:
     row = {"seeds": str(len(g))}
     for col in columns:
         name = f"final_{col.eval_field}"
-        row[col.name] = _ms(g[name].dropna() * col.scale if name in g else [], col.digits)
+        row[col.name] = _ms(_averaged(g, g[name].dropna(), col.name) * col.scale if name in g else [], col.digits)
     if g["has_final_test"].all():
         # The final test's size and the mean standard error of the per-run success rates.
         sizes = g["final_test_episodes"].unique()
         row["test_episodes"] = f"{sizes[0]:.0f}" if len(sizes) == 1 else "mixed"
         row["success_se"] = f"{np.mean(g['final_success_se']):.3f}"
-        ok = g["final_avg_steps_success"].dropna()
+        ok = _averaged(g, g["final_avg_steps_success"].dropna(), "avg_steps_success")
         row["avg_steps_success"] = _ms(ok, 1) if len(ok) else ""
     else:
         row["test_episodes"] = "last eval" if not g["has_final_test"].any() else "mixed"
@@ -610,24 +635,28 @@ def _save_figure(fig: Any, axes: Any, path: Path) -> Path:
     return path
 
 
-def to_markdown(rows: list[dict[str, str]]) -> str:
+def to_markdown(rows: list[dict[str, str]], footer: list[str] | tuple[str, ...] = ()) -> str:
+    """The rows as a Markdown table; ``footer``: lines after it (the runs left out and why)."""
+    after = "".join(f"\n{line}\n" for line in footer)
     if not rows:
-        return "(no runs)\n"
+        return "(no runs)\n" + after
     cols = list(rows[0])
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     lines += ["| " + " | ".join(str(r.get(c, "")) for c in cols) + " |" for r in rows]
-    return "\n".join(lines) + "\n"
+    return "\n".join(lines) + "\n" + after
 
 
-def write_table(out_dir: Path, name: str, rows: list[dict[str, str]], formats: tuple[str, ...] = ("csv", "md")) -> None:
-    """The table as CSV (pandas writes it), Markdown and/or JSON (a list of row objects)."""
+def write_table(out_dir: Path, name: str, rows: list[dict[str, str]], formats: tuple[str, ...] = ("csv", "md"),
+                footer: list[str] | tuple[str, ...] = ()) -> None:
+    """The table as CSV (pandas writes it), Markdown (with ``footer`` lines after it) and/or
+    JSON (a list of row objects)."""
     if "csv" in formats:
         text = pd.DataFrame(rows).to_csv(index=False, lineterminator="\n") if rows else ""
         rundir.atomic_write_bytes(out_dir / f"{name}.csv", text.encode())
     if "md" in formats:
-        rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows).encode())
+        rundir.atomic_write_bytes(out_dir / f"{name}.md", to_markdown(rows, footer).encode())
     if "json" in formats:
-        rundir.atomic_write_bytes(out_dir / f"{name}.json", (json.dumps(rows, indent=1) + "\n").encode())
+        rundir.atomic_write_bytes(out_dir / f"{name}.json", (rundir.strict_json(rows, indent=1) + "\n").encode())
 
 
 def moving_average(y: np.ndarray, window: int) -> np.ndarray:
@@ -708,19 +737,31 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         found.notes.append(f"{len(repeats)} run(s) repeat another run's setting and seed and count once in the "
                            f"results tables and curves (e.g. {repeats[0][0]} repeats {repeats[0][1]})")
     not_sensitivity = once[once["sweep_kind"] != "sensitivity"] if not once.empty else once
-    tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
-              "ihac-vs-baselines": relative_table(once)}
-    for param, rows in sensitivity_tables(frame).items():
-        tables[f"sensitivity-{param}"] = rows
-    quality = teacher_quality(frame)
-    if quality:
-        tables["teacher-quality"] = quality
+    global _partial
+    _partial = []
+    try:
+        tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
+                  "ihac-vs-baselines": relative_table(once)}
+        for param, rows in sensitivity_tables(frame).items():
+            tables[f"sensitivity-{param}"] = rows
+        quality = teacher_quality(frame)
+        if quality:
+            tables["teacher-quality"] = quality
+        partial = _partial
+    finally:
+        _partial = None
+    if partial:
+        found.notes.append("some cells average fewer runs than their row's seeds, the runs whose value is not "
+                           "available (avg_steps_success: no successful episode in the final test): "
+                           + "; ".join(partial))
+    found.footer = [f"left out: {path} ({why})" for path, why in found.skipped] + \
+        ([f"note: {found.notes[-1]}"] if partial else [])
     figures: list[Path] = []
     if out_dir is None:
         return {"found": found, "tables": tables, "figures": figures, "frame": frame}
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
-        write_table(out_dir, name, rows, tuple(formats))
+        write_table(out_dir, name, rows, tuple(formats), footer=found.footer)
     kept = set(once["path"]) if not once.empty else set()
     plain = [r for r in found.finished if not _grid_study(r) and str(r.path) in kept]
     if plain:

@@ -63,6 +63,77 @@ def _ppo_on_mixture(config: dict[str, Any]) -> bool:
     return sw is None or (sw.sampling != "none" and sw.il == "off")
 
 
+#: Numbers a record may hold as NaN (or null) by the evaluation protocol, meaning "not
+#: available": the mean length of the successful episodes of an evaluation with none.
+MAY_BE_NAN = frozenset({"avg_steps_success"})
+#: eval.csv columns every row must hold as a finite number (the curves and the crossing of
+#: the success threshold read them).
+EVAL_REQUIRED = ("iteration", "env_steps", "success_rate", "avg_return", "avg_steps")
+#: result.json's final-test figures every table averages: a number each, and finite.
+TEST_REQUIRED = ("success_rate", "avg_return", "avg_steps")
+
+
+def _not_finite(value: Any, where: str) -> str:
+    """Why a JSON value (walked through objects and lists) holds a number that is NaN or
+    infinite where the protocol does not allow one ('' if it holds none)."""
+    if isinstance(value, dict):
+        for key, v in value.items():
+            why = "" if key in MAY_BE_NAN and (v is None or isinstance(v, float) and math.isnan(v)) \
+                else _not_finite(v, f"{where}.{key}" if where else str(key))
+            if why:
+                return why
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            why = _not_finite(v, f"{where}[{i}]")
+            if why:
+                return why
+    elif isinstance(value, float) and not math.isfinite(value):
+        return f"{where} is not finite ({value})"
+    return ""
+
+
+def record_problem(config: dict[str, Any], result: dict[str, Any], evals: list[dict[str, str]]) -> str:
+    """Why a finished run's numbers cannot be averaged ('' when they can): a NaN or an
+    infinity in config.json, result.json or eval.csv where the protocol allows none (only
+    ``MAY_BE_NAN`` fields may be "not available"), or a final-test figure that is missing.
+    A run with such a record is left out whole, so a row's seeds are the values it averages."""
+    why = _not_finite(config, "")
+    if why:
+        return f"config.json {why}"
+    why = _not_finite(result, "")
+    if why:
+        return f"result.json {why}"
+    for section in ("final_test", "best_test", "final_eval", "best_eval"):
+        stats = result.get(section)
+        if not isinstance(stats, dict):
+            continue
+        # Newer records write a NaN as null: in an evaluation's figures only MAY_BE_NAN may be.
+        needed = [k for k, v in stats.items() if v is None and k not in MAY_BE_NAN and k != "checkpoint"]
+        if section == "final_test":
+            needed += [k for k in TEST_REQUIRED if k not in stats]
+        if needed:
+            return f"result.json {section}.{needed[0]} is not a number ({stats.get(needed[0])!r})"
+        for key in TEST_REQUIRED if section == "final_test" else ():
+            if isinstance(stats[key], bool) or not isinstance(stats[key], (int, float)):
+                return f"result.json final_test.{key} is not a number ({stats[key]!r})"
+    for row in evals:
+        for key in EVAL_REQUIRED:
+            if row.get(key) in (None, ""):
+                return f"eval.csv row {row.get('iteration')!r} has no {key}"
+        for key, cell in row.items():
+            if key is None or cell in (None, ""):  # None: the cells of a row longer than the header
+                continue
+            try:
+                value = float(cell)
+            except (TypeError, ValueError):
+                if key in EVAL_REQUIRED:
+                    return f"eval.csv row {row.get('iteration')!r} {key} is not a number ({cell!r})"
+                continue
+            if not math.isfinite(value) and not (key in MAY_BE_NAN and math.isnan(value)):
+                return f"eval.csv row {row.get('iteration')!r} {key} is not finite ({cell})"
+    return ""
+
+
 def _num(value: Any) -> float:
     if value in (None, ""):
         return math.nan

@@ -65,7 +65,32 @@ def remove_stale_temps(run_dir: Path) -> int:
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n").encode())
+    """``obj`` as strict JSON: a NaN or an infinity is written as null ("not available"; the
+    readers take null and the NaN of older records alike)."""
+    atomic_write_bytes(path, (strict_json(obj, indent=2, sort_keys=True) + "\n").encode())
+
+
+def finite_or_none(obj: Any) -> Any:
+    """``obj`` with every NaN or infinite number (numpy and torch scalars too) replaced by None,
+    through dicts, lists and tuples."""
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
+        try:
+            obj = obj.item()
+        except (TypeError, ValueError, RuntimeError):  # an array of several numbers: JSON refuses it below
+            return obj
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def strict_json(obj: Any, **kwargs: Any) -> str:
+    """JSON that every parser reads: NaN and infinities become null (``json.dumps`` would
+    write ``NaN``, which is not JSON)."""
+    return json.dumps(finite_or_none(obj), allow_nan=False, default=_json_default, **kwargs)
 
 
 def _json_default(obj: Any) -> Any:
