@@ -68,9 +68,30 @@ LLMCache = Annotated[Path | None, typer.Option("--llm-cache", envvar="IHAC_LLM_C
 NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or write the disk cache.")]
 
 
+def _with_set(ctx: typer.Context, pairs: list[str], options: dict[str, tuple[str, str, Any]]) -> dict[str, Any]:
+    """The config fields given by ``--set`` and by their own options (field -> (parameter,
+    as typed, value; None: not given)), as one dict. A field given both ways on the command
+    line is a one-line error naming both; an option's value from its environment variable or
+    its default gives way to ``--set``."""
+    overrides = parse_overrides(pairs)
+    merged = dict(overrides)
+    for name, (param, typed, value) in options.items():
+        if value is None:
+            continue
+        if name in overrides:
+            source = ctx.get_parameter_source(param)
+            if source is not None and source.name != "COMMANDLINE":
+                continue
+            raw = next(p for p in reversed(pairs) if p.partition("=")[0].strip().replace("-", "_") == name)
+            raise UserError(f"{typed} and --set {raw.strip()} both set {name}; give one of them")
+        merged[name] = value
+    return merged
+
+
 @app.command()
 @user_errors
 def train(
+    ctx: typer.Context,
     env: Annotated[str | None, typer.Option("--env", "-e", help="Task: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (or SDK/TDK/KIB/RBK) [default: SimpleDoorKey].")] = None,
     method: Annotated[str | None, typer.Option(help=f"Algorithm: {', '.join(method_names())} [default: ppo].")] = None,
     seed: Annotated[int | None, typer.Option(min=0, help="Random seed; 0 is a seed like any other [default: 0].")] = None,
@@ -118,17 +139,24 @@ def train(
             return
         run_dir = resume
     else:
-        overrides = parse_overrides(set_ or [])
-        if variant and method is None:
-            method = proposed().name
-        llm_fields = {"variant": variant, "llm_backend": llm, "llm_mode": llm_mode, "llm_model": llm_model,
-                      "llm_base_url": llm_base_url, "llm_samples": llm_samples, "llm_temperature": llm_temperature,
-                      "llm_on_miss": llm_on_miss, "llm_allow_insecure": llm_allow_insecure or None,
-                      "llm_cache": "" if no_llm_cache else (str(llm_cache) if llm_cache else None)}
-        if tensorboard:
-            overrides["tensorboard"] = True
-        cfg = resolve_config(env=env, method=method, seed=seed, iterations=iterations, num_envs=num_envs,
-                             **{k: v for k, v in llm_fields.items() if v is not None}, **overrides)
+        options = {"env": ("env", f"--env {env}", env), "method": ("method", f"--method {method}", method),
+                   "seed": ("seed", f"--seed {seed}", seed), "iterations": ("iterations", f"--iterations {iterations}", iterations),
+                   "num_envs": ("num_envs", f"--num-envs {num_envs}", num_envs),
+                   "variant": ("variant", f"--variant {variant}", variant), "llm_backend": ("llm", f"--llm {llm}", llm),
+                   "llm_mode": ("llm_mode", f"--llm-mode {llm_mode}", llm_mode),
+                   "llm_model": ("llm_model", f"--llm-model {llm_model}", llm_model),
+                   "llm_base_url": ("llm_base_url", f"--llm-base-url {llm_base_url}", llm_base_url),
+                   "llm_samples": ("llm_samples", f"--llm-samples {llm_samples}", llm_samples),
+                   "llm_temperature": ("llm_temperature", f"--llm-temperature {llm_temperature}", llm_temperature),
+                   "llm_on_miss": ("llm_on_miss", f"--llm-on-miss {llm_on_miss}", llm_on_miss),
+                   "llm_allow_insecure": ("llm_allow_insecure", "--llm-allow-insecure", llm_allow_insecure or None),
+                   "llm_cache": ("no_llm_cache", "--no-llm-cache", "") if no_llm_cache else
+                   ("llm_cache", f"--llm-cache {llm_cache}", str(llm_cache) if llm_cache else None),
+                   "tensorboard": ("tensorboard", "--tensorboard", True if tensorboard else None)}
+        explicit = _with_set(ctx, set_ or [], options)
+        if explicit.get("variant") and "method" not in explicit:
+            explicit["method"] = proposed().name
+        cfg = resolve_config(**explicit)
         if cfg.tensorboard:
             from .tensorboard import require_tensorboard
 
@@ -308,17 +336,23 @@ def report(
 
 
 # --- sweeps ----------------------------------------------------------------------------
-def _sweep_common(kind: str, env: str | None, runs, description: dict, sweep_dir: Path | None, runs_dir: Path,
-                  iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None, llm: str | None,
-                  executor: str = "local", ray_address: str | None = None, base: dict | None = None) -> None:
+def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, description: dict, sweep_dir: Path | None,
+                  runs_dir: Path, iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None,
+                  llm: str | None, executor: str = "local", ray_address: str | None = None,
+                  base: dict | None = None) -> None:
     from . import sweep
 
-    base = {**(base or {}), **parse_overrides(set_ or [])}
-    base["env"] = get_task(env or base.get("env", "SimpleDoorKey")).name
-    if iterations is not None:
-        base["iterations"] = iterations
-    if llm is not None:
-        base["llm_backend"] = llm
+    options = {"env": ("env", f"--env {env}", env), "iterations": ("iterations", f"--iterations {iterations}", iterations),
+               "llm_backend": ("llm", f"--llm {llm}", llm)}
+    given = _with_set(ctx, set_ or [], options)
+    gridded = sorted({k for r in runs for k in r.overrides} & set(parse_overrides(set_ or [])))
+    if gridded:
+        raw = next(p for p in set_ or [] if p.partition("=")[0].strip().replace("-", "_") == gridded[0])
+        how = "choose runs with --only" if kind == "sweep" else ("choose them with --seeds" if gridded[0] == "seed"
+                                                                 else "choose them with its own options")
+        raise UserError(f"--set {raw.strip()}: the {kind} grid sets {gridded[0]} for each run; drop it ({how})")
+    base = {**(base or {}), **given}
+    base["env"] = get_task(base.get("env", "SimpleDoorKey")).name
     # A grid over env names no single env in its directory name.
     envs_in_grid = any("env" in r.overrides for r in runs)
     target = sweep_dir or runs_dir / "sweeps" / "-".join([kind, *([] if envs_in_grid else [base["env"]]),
@@ -360,6 +394,7 @@ RayAddress = Annotated[str | None, typer.Option("--ray-address", envvar="RAY_ADD
 @app.command()
 @user_errors
 def ablate(
+    ctx: typer.Context,
     env: Annotated[str, typer.Option("--env", "-e", help="Task (the paper: KeyInBox).")] = "KeyInBox",
     variant: Annotated[list[str] | None, typer.Option(help="Variant(s) to run (repeatable) [default: all five].")] = None,
     seeds: Annotated[str, typer.Option(help="Seeds: 0-4 or 0,1,2.")] = "0-4",
@@ -374,13 +409,14 @@ def ablate(
     seed_list = sweep.parse_seeds(seeds)
     runs = sweep.ablation_grid(list(variant or []), seed_list)
     variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: variant_names().index(v))
-    _sweep_common("ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
+    _sweep_common(ctx, "ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
                   iterations, workers, dry_run, set_, llm, executor, ray_address)
 
 
 @app.command()
 @user_errors
 def sensitivity(
+    ctx: typer.Context,
     env: Annotated[str, typer.Option("--env", "-e", help="Task.")] = "SimpleDoorKey",
     param: Annotated[str, typer.Option(help="p (IL fraction), r (α:(1-α), e.g. 1:3), lambda (λ decay) or teacher-noise.")] = "p",
     values: Annotated[str, typer.Option(help="Comma-separated values, e.g. 0.05,0.10,0.15 or 1:3,1:1,3:1.")] = "0.05,0.10,0.15",
@@ -396,7 +432,7 @@ def sensitivity(
     pairs = sweep.parse_values(param, values)
     seed_list = sweep.parse_seeds(seeds)
     runs = sweep.sensitivity_grid(param, pairs, seed_list)
-    _sweep_common("sensitivity", env, runs, {"param": param, "values": [p for p, _ in pairs], "seeds": seed_list,
+    _sweep_common(ctx, "sensitivity", env, runs, {"param": param, "values": [p for p, _ in pairs], "seeds": seed_list,
                                              "tag": [param]}, sweep_dir, runs_dir, iterations, workers, dry_run, set_, llm,
                   executor, ray_address)
 
@@ -404,6 +440,7 @@ def sensitivity(
 @app.command("sweep")
 @user_errors
 def sweep_cmd(
+    ctx: typer.Context,
     grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file (base = {...}, grid = {field = [values]}) "
                                                       "or a shipped grid: table1 (5,000 iterations), table1-500, table1-embedded, "
                                                       "table1-500-ppo, switch, teacher-quality, nethack, crafter.")],
@@ -418,7 +455,7 @@ def sweep_cmd(
     name, runs, base = sweep.grid_file(grid)
     if only:
         runs = sweep.select(runs, only)
-    _sweep_common("sweep", None, runs, {"grid": name, "tag": [name]}, sweep_dir, runs_dir, None, workers, dry_run,
+    _sweep_common(ctx, "sweep", None, runs, {"grid": name, "tag": [name]}, sweep_dir, runs_dir, None, workers, dry_run,
                   set_, None, executor, ray_address, base=base)
 
 

@@ -172,3 +172,24 @@ def test_eval_never_unpickles_code_from_a_run_directory(tmp_path, tiny_train_arg
         result = runner.invoke(app, ["eval", str(run), "--checkpoint", which, "--episodes", "1"])
         assert result.exit_code == 2 and "cannot be read as weights" in result.output
     assert not marker.exists()
+
+
+def test_set_reaches_the_fields_with_options_of_their_own(tmp_path):
+    """The README: every field can be --set, also those with an option (it was an internal
+    error, 'resolve_config() got multiple values'); both ways at once is a one-line error."""
+    small = ["--quiet", "--set", "trajectories_per_iteration=2", "--set", "eval_every=2", "--set", "eval_episodes=1",
+             "--set", "final_eval_episodes=1"]
+    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path), "--run-name", "r", *small,
+                                 "--set", "env=KIB", "--set", "method=ppo", "--set", "seed=3",
+                                 "--set", "iterations=2", "--set", "num_envs=2"])
+    assert result.exit_code == 0, result.output
+    config = json.loads((tmp_path / "r" / "config.json").read_text())["config"]
+    assert (config["env"], config["method"], config["seed"], config["iterations"], config["num_envs"]) == (
+        "KeyInBox", "ppo", 3, 2, 2)
+    for option, pair in ((["--iterations", "5"], "iterations=6"), (["--seed", "1"], "seed=2"),
+                         (["--llm", "oracle"], "llm_backend=local")):
+        both = runner.invoke(app, ["train", "--runs-dir", str(tmp_path / "x"), *option, "--set", pair])
+        assert both.exit_code == 2 and "Traceback" not in both.output
+        assert both.output.strip() == (f"error: {' '.join(option)} and --set {pair} both set {pair.split('=')[0]}; "
+                                       "give one of them")
+    assert not (tmp_path / "x").exists()

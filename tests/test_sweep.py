@@ -235,3 +235,22 @@ def test_a_study_archived_on_one_machine_restores_the_sweep_on_another(tmp_path)
     for seed in (0, 1):  # the restored records are the archived ones, untouched by the resumed sweep
         name = f"Base-seed{seed}"
         assert (new / name / "result.json").read_bytes() == (old / name / "result.json").read_bytes()
+
+
+def test_set_in_a_sweep_never_loses_to_an_option_or_the_grid_silently(tmp_path):
+    base = ["--variant", "Base", "--seeds", "0", "--runs-dir", str(tmp_path), "--dry-run"]
+    moved = runner.invoke(app, ["ablate", *base, "--set", "env=TDK", "--set", "iterations=3"])
+    assert moved.exit_code == 0, moved.output
+    text = "".join(moved.output.split())
+    assert "sweeps/ablate-TwoDoorKey" in text and "│Base-seed0│new│3│" in text  # not --env's default, not 5000
+    both = runner.invoke(app, ["ablate", *base, "--iterations", "2", "--set", "iterations=3"])
+    assert both.exit_code == 2
+    assert both.output.strip() == "error: --iterations 2 and --set iterations=3 both set iterations; give one of them"
+    envs = runner.invoke(app, ["sensitivity", "--env", "KIB", "--values", "0.3", "--seeds", "0", "--runs-dir",
+                               str(tmp_path), "--dry-run", "--set", "env=TDK"])
+    assert envs.exit_code == 2 and "--env KIB and --set env=TDK both set env" in envs.output
+    gridded = runner.invoke(app, ["ablate", *base, "--set", "seed=4"])
+    assert gridded.exit_code == 2
+    assert gridded.output.strip() == ("error: --set seed=4: the ablate grid sets seed for each run; drop it "
+                                      "(choose them with --seeds)")
+    assert not (tmp_path / "sweeps").exists()
