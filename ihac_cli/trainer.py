@@ -125,7 +125,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
                     run.save_best()
                 method.after_evaluation(cfg, prog.last_eval, prog.memory)
             if evaluated or prog.iteration % cfg.checkpoint_every == 0:
-                run.save(METRIC_COLUMNS, eval_columns)
+                run.save([*METRIC_COLUMNS, *method.metric_columns], eval_columns)
             guided = f"{method.status(cfg, it, prog.memory)}  tokens {led['billed_tokens']:,}  " if teacher else ""
             bar.update(bar_task, completed=prog.iteration, status=(
                 f"{guided}success {summary['success_rate']:.2f}  len {summary['mean_length']:.0f}  "

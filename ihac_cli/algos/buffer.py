@@ -28,6 +28,9 @@ class RolloutBuffer:
         self.ended = torch.zeros((capacity, num_envs))
         self.advantages = torch.zeros((capacity, num_envs))
         self.returns = torch.zeros((capacity, num_envs))
+        # Steps where the teacher acted alone (a method that hands whole steps to it, e.g.
+        # JSRL's first h steps); never set by a mixture, whose actions are μ's.
+        self.teacher_acted = torch.zeros((capacity, num_envs), dtype=torch.bool)
         # π_LLM(·|s) of every step (uniform where no teacher was asked).
         self.llm_probs = torch.full((capacity, num_envs, n_actions), 1.0 / n_actions)
         # For IHAC's phase I (eq. 1): s', π_LLM(·|s'), the raw reward and termination.

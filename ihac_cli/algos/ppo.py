@@ -95,14 +95,15 @@ class PPO:
 
     # --- acting ---------------------------------------------------------------------
     @torch.no_grad()
-    def act(self, obs: np.ndarray, llm_probs: torch.Tensor | None = None, lam: float = 0.0):
+    def act(self, obs: np.ndarray, llm_probs: torch.Tensor | None = None, lam: float | torch.Tensor = 0.0):
         """Sample actions for a batch from μ: (actions, log π_θ(a|s), log μ(a|s), values,
-        encoded obs); the two log-probabilities are the same tensor when the student acts alone."""
+        encoded obs); the two log-probabilities are the same tensor when the student acts alone.
+        ``lam`` is one λ for every env, or a column of per-env λ (1: the teacher acts alone)."""
         enc = self.net.encode(torch.from_numpy(obs))
         logits, values = self.net.forward_encoded(enc)
         logp_all = torch.log_softmax(logits, dim=-1)
         behaviour_all = logp_all
-        if llm_probs is not None and lam > 0:
+        if llm_probs is not None and (isinstance(lam, torch.Tensor) or lam > 0):
             behaviour_all = torch.log(mixture(logp_all.exp(), llm_probs, lam))
         actions = torch.multinomial(behaviour_all.exp(), 1, generator=self.sampler).squeeze(-1)
         logp = logp_all.gather(-1, actions[:, None]).squeeze(-1)
@@ -110,7 +111,13 @@ class PPO:
         return actions, logp, behaviour, values, enc
 
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
-                lam: float = 0.0) -> EpisodeStats:
+                lam: float = 0.0, teacher_acts: Any = None) -> EpisodeStats:
+        """Step the envs until the iteration's steps or episodes are in. ``teacher_acts``, a
+        function of the rollout state giving a bool per env, hands those envs' steps to the
+        teacher alone (asked only for them) and the rest to the student; otherwise actions come
+        from the mixture with ``lam``."""
+        if teacher_acts is not None:
+            return self._collect_handing_over(envs, state, teacher, teacher_acts)
         cfg, buf = self.cfg, self.buffer
         buf.reset()
         stats = EpisodeStats()
@@ -170,6 +177,51 @@ class PPO:
         buf.compute_returns_and_advantages(last_values, cfg.gamma, cfg.gae_lambda)
         return stats
 
+    def _collect_handing_over(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any,
+                              teacher_acts: Any) -> EpisodeStats:
+        """``collect`` where each step is either the teacher's or the student's, per env."""
+        cfg, buf = self.cfg, self.buffer
+        buf.reset()
+        stats = EpisodeStats()
+        n_actions = buf.llm_probs.shape[-1]
+        while (buf.size < cfg.steps_per_iteration if cfg.steps_per_iteration
+               else len(stats.returns) < cfg.trajectories_per_iteration):
+            acting = np.asarray(teacher_acts(state), dtype=bool)
+            llm, lam = None, 0.0
+            if acting.any():
+                probs = np.full((cfg.num_envs, n_actions), 1.0 / n_actions, np.float32)
+                probs[acting] = teacher.batch(state.obs[acting])
+                llm, lam = torch.from_numpy(probs), torch.from_numpy(acting.astype(np.float32))[:, None]
+            actions, logprobs, behaviour, values, enc = self.act(state.obs, llm, lam)
+            with env_calls():
+                next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
+            rewards = rewards.astype(np.float32)
+            ended = terminated | truncated
+            state.ep_return += rewards
+            state.ep_length += 1
+            if ended.any():
+                cut = np.nonzero(truncated & ~terminated)[0]
+                if len(cut):  # bootstrap time-limit truncation from V(final obs)
+                    final = np.stack([infos["final_obs"][i] for i in cut])
+                    with torch.no_grad():
+                        rewards[cut] += cfg.gamma * self.net.value(torch.from_numpy(final)).numpy()
+                for i in np.nonzero(ended)[0]:
+                    stats.returns.append(float(state.ep_return[i]))
+                    stats.lengths.append(int(state.ep_length[i]))
+                    stats.successes.append(bool(infos["final_info"]["success"][i]))
+                state.ep_return[ended] = 0.0
+                state.ep_length[ended] = 0
+            buf.add(enc, actions, logprobs, values, rewards, ended, behaviour)
+            buf.teacher_acted[buf.size - 1] = torch.from_numpy(acting)
+            if llm is not None:
+                buf.llm_probs[buf.size - 1] = llm
+            state.obs = next_obs
+        stats.steps = buf.size * cfg.num_envs
+        with torch.no_grad():
+            last_values = self.net.value(torch.from_numpy(state.obs))
+        buf.compute_returns_and_advantages(last_values, cfg.gamma, cfg.gae_lambda)
+        return stats
+
     @staticmethod
     def _ask_teacher(teacher: Any, state: RolloutState) -> np.ndarray:
         """π_LLM of the current observations, reusing what the previous rollout's end asked."""
@@ -182,12 +234,15 @@ class PPO:
         return probs
 
     # --- learning -------------------------------------------------------------------
-    def update(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0) -> dict[str, float]:
+    def update(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0,
+               student_steps_only: bool = False) -> dict[str, float]:
         """PPO epochs over the rollout; ``distill_coef`` > 0 adds LLM4Teach's
         ks · CE(π_LLM, π_θ) with the stored π_LLM. Two opt-in remedies for IHAC's hand-over
         (beyond the paper): ``critic_only`` trains the critic alone (warm-up: the actor gets no
         gradient at all), ``anchor_coef`` > 0 adds anchor_coef · KL(π_θ ‖ π_phase-I), π_phase-I
-        being the actor frozen at the end of phase I (``self.anchor``)."""
+        being the actor frozen at the end of phase I (``self.anchor``). ``student_steps_only``:
+        the surrogate counts only the steps the student took (steps handed to the teacher
+        train the critic alone)."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
@@ -198,6 +253,8 @@ class PPO:
             weight = mixture_weight(old_logp, behaviour_logp)
         else:  # student: every action as if the student's own (the IHAC authors' LLM×HRL)
             weight = None
+        if student_steps_only:
+            old_logp, weight = buf.flat("logprobs"), (~buf.flat("teacher_acted")).float()
         advantages, returns = buf.flat("advantages"), buf.flat("returns")
         llm_probs = buf.flat("llm_probs") if distill_coef else None
         totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
