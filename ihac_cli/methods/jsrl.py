@@ -1,0 +1,78 @@
+"""JSRL, Jump-Start RL (Uchendu et al., ICML 2023), with the LLM teacher as its guide policy.
+
+Every episode, the teacher (π_LLM: its option through the ActionNet) acts for the first h
+steps and the student for the rest; only the student's steps train its policy (PPO), the
+critic learns from every step. h starts at the teacher's typical episode length (the mean
+length of the episodes of the first iteration, which the teacher plays alone) and steps down
+by a tenth of that per curriculum stage, whenever the success of the episodes the two play
+together over the stage's last ``WINDOW`` iterations holds at the best such success so far
+(within ``TOLERANCE``): JSRL's criterion, on the combined policy whose horizon is being
+shortened. At h = 0 it is plain PPO. The teacher is asked only for the steps it acts, so the
+ledger bills exactly those. The prompt is IHAC's, so that beside IHAC only the use of the
+teacher differs.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from .base import Method, Switches
+
+STAGES = 10  # curriculum stages from h0 down to 0 (JSRL's "n")
+WINDOW = 5  # iterations of a stage whose training success is averaged
+TOLERANCE = 0.05  # a stage passes when its success is at least (1 - TOLERANCE) x the best
+
+
+class JSRL(Method):
+    name = "jsrl"
+    label = "JSRL"
+    summary = "Jump-Start RL: the teacher acts for the first h steps of each episode, h shrinking on a curriculum"
+    switches = Switches(llm=True, prompt="ihac", sampling="none", il="off", distill=False, critic="v")
+    order = 35
+    metric_columns = ("jsrl_horizon",)
+
+    @staticmethod
+    def horizon(memory: dict[str, Any], max_steps: int) -> int:
+        """h for the next rollout: the whole episode until the first rollout has measured h0."""
+        if "h0" not in memory:
+            return max_steps
+        return round(memory["h0"] * (1 - memory["stage"] / STAGES))
+
+    def asks_teacher(self, cfg: Any, iteration: int) -> bool:
+        return True  # while h > 0; collect asks only for the steps the teacher takes
+
+    def collect(self, algo: Any, envs: Any, state: Any, teacher: Any, cfg: Any, iteration: int,
+                memory: dict[str, Any]) -> Any:
+        h = self.horizon(memory, algo.buffer.capacity)
+        memory["h"] = h
+        stats = algo.collect(envs, state, teacher, teacher_acts=lambda s: s.ep_length < h)
+        summary = stats.summary()
+        if "h0" not in memory:  # the teacher played every step: its typical episode length
+            lengths = stats.lengths or [algo.buffer.size]
+            memory.update(h0=max(1, math.ceil(float(np.mean(lengths)))), stage=0, best=None, recent=[])
+        elif h > 0 and summary["episodes"]:
+            self._advance(memory, summary["success_rate"])
+        return stats
+
+    @staticmethod
+    def _advance(memory: dict[str, Any], success: float) -> None:
+        recent = [*memory["recent"], success][-WINDOW:]
+        memory["recent"] = recent
+        if len(recent) < WINDOW:
+            return
+        score = float(np.mean(recent))
+        best = memory["best"]
+        if best is None or score >= (1 - TOLERANCE) * best:
+            memory.update(best=score if best is None else max(best, score), stage=memory["stage"] + 1, recent=[])
+
+    def update(self, algo: Any, state: Any, cfg: Any, iteration: int, memory: dict[str, Any]) -> dict[str, float]:
+        losses = algo.update(student_steps_only=True)
+        if cfg.aux_every:
+            losses.update(algo.auxiliary())
+        return {**losses, "jsrl_horizon": memory["h"]}
+
+    def status(self, cfg: Any, iteration: int, memory: dict[str, Any]) -> str:
+        return f"h {memory.get('h', '?')} stage {memory.get('stage', 0)}/{STAGES}"
