@@ -345,12 +345,12 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
     options = {"env": ("env", f"--env {env}", env), "iterations": ("iterations", f"--iterations {iterations}", iterations),
                "llm_backend": ("llm", f"--llm {llm}", llm)}
     given = _with_set(ctx, set_ or [], options)
-    gridded = sorted({k for r in runs for k in r.overrides} & set(parse_overrides(set_ or [])))
-    if gridded:
-        raw = next(p for p in set_ or [] if p.partition("=")[0].strip().replace("-", "_") == gridded[0])
-        how = "choose runs with --only" if kind == "sweep" else ("choose them with --seeds" if gridded[0] == "seed"
+    for name in sorted({k for r in runs for k in r.overrides} & set(parse_overrides(set_ or []))):
+        raw = next(p for p in set_ or [] if p.partition("=")[0].strip().replace("-", "_") == name)
+        how = "choose runs with --only" if kind == "sweep" else ("choose them with --seeds" if name == "seed"
                                                                  else "choose them with its own options")
-        raise UserError(f"--set {raw.strip()}: the {kind} grid sets {gridded[0]} for each run; drop it ({how})")
+        err.print(f"warning: --set {raw.strip()} does not apply: the {kind} grid sets {name} for each run ({how})",
+                  markup=False, soft_wrap=True)
     base = {**(base or {}), **given}
     base["env"] = get_task(base.get("env", "SimpleDoorKey")).name
     # A grid over env names no single env in its directory name.

@@ -250,7 +250,7 @@ def test_set_in_a_sweep_never_loses_to_an_option_or_the_grid_silently(tmp_path):
                                str(tmp_path), "--dry-run", "--set", "env=TDK"])
     assert envs.exit_code == 2 and "--env KIB and --set env=TDK both set env" in envs.output
     gridded = runner.invoke(app, ["ablate", *base, "--set", "seed=4"])
-    assert gridded.exit_code == 2
-    assert gridded.output.strip() == ("error: --set seed=4: the ablate grid sets seed for each run; drop it "
-                                      "(choose them with --seeds)")
+    assert gridded.exit_code == 0
+    assert ("warning: --set seed=4 does not apply: the ablate grid sets seed for each run (choose them with --seeds)"
+            in " ".join(gridded.output.split()))
     assert not (tmp_path / "sweeps").exists()
