@@ -274,9 +274,11 @@ def archive(
     """
     from .archive import archive as copy_records
 
-    copied, in_progress = copy_records(runs, out_dir)
+    copied, in_progress, skipped = copy_records(runs, out_dir)
     for path in in_progress:
         err.print(f"in progress, not archived: {path}", markup=False, soft_wrap=True)
+    for path, why in skipped:
+        err.print(f"warning: not archived: {path}: {why}", markup=False, soft_wrap=True)
     if not copied:
         raise UserError(f"no finished runs under {runs}; nothing archived")
     out.print(f"archived {len(copied)} finished runs into {out_dir}; 'ihac report --runs {out_dir}' reads them")

@@ -139,3 +139,55 @@ def test_every_json_output_is_strict_json(monkeypatch, capsys):
     assert result.exit_code == 0, result.output
     assert strict_loads(result.output)["avg_steps_success"] is None
 
+
+# --- ihac archive: only what lies inside the directory named, checked, never through a link ---
+def _archive(runs, out):
+    return runner.invoke(app, ["archive", str(runs), "--out", str(out)])
+
+
+def test_archive_skips_linked_and_unparsable_records_with_a_warning(trained, tmp_path):
+    runs, outside = tmp_path / "runs", tmp_path / "outside"
+    _copy(trained, runs, "good", 0)
+    linked = _copy(trained, runs, "linked-record", 1)
+    shutil.copytree(linked, outside / "elsewhere")
+    (linked / "result.json").unlink()
+    (linked / "result.json").symlink_to(outside / "elsewhere" / "result.json")
+    broken = _copy(trained, runs, "broken", 2)
+    (broken / "result.json").write_text("{ not json")
+    (runs / "linked-dir").symlink_to(outside / "elsewhere", target_is_directory=True)
+    out = tmp_path / "out"
+    result = _archive(runs, out)
+    assert result.exit_code == 0, result.output
+    text = " ".join(result.output.split())
+    assert "archived 1 finished runs" in text
+    assert f"warning: not archived: {linked}: result.json is a symbolic link (to {outside}" in text
+    assert f"warning: not archived: {broken}: result.json does not parse (JSONDecodeError)" in text
+    assert f"warning: not archived: {runs / 'linked-dir'}: a symbolic link to a directory" in text
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == [
+        "good/config.json", "good/eval.csv", "good/result.json"]
+
+
+def test_archive_never_writes_through_a_link_inside_out(trained, tmp_path):
+    runs, elsewhere = tmp_path / "runs", tmp_path / "elsewhere"
+    _copy(trained, runs, "a", 0)
+    _copy(trained, runs, "b", 1)
+    out = tmp_path / "out"
+    out.mkdir()
+    elsewhere.mkdir()
+    (out / "b").symlink_to(elsewhere, target_is_directory=True)
+    result = _archive(runs, out)
+    assert result.exit_code == 2, result.output
+    lines = result.output.strip().splitlines()
+    assert len(lines) == 1 and f"{out / 'b'} is a symbolic link inside --out" in " ".join(result.output.split())
+    assert not any(elsewhere.iterdir()) and not (out / "a").exists()  # refused before the first write
+
+
+def test_archive_of_one_run_writes_nothing_outside_out(trained, tmp_path):
+    sweep = tmp_path / "runs" / "sweeps" / "s"
+    run = _copy(trained, sweep, "r", 0)
+    (sweep / "sweep.json").write_text(json.dumps({"kind": "sweep", "runs": []}))
+    out = tmp_path / "results" / "one"
+    result = _archive(run, out)
+    assert result.exit_code == 0, result.output
+    assert (out / "result.json").exists() and not (out.parent / "sweep.json").exists()
+    assert [p.name for p in out.parent.iterdir()] == ["one"]
