@@ -4,6 +4,7 @@ training never touches, a fixed final test set, batched policy evaluation."""
 import json
 
 import numpy as np
+import pytest
 import torch
 from typer.testing import CliRunner
 
@@ -78,3 +79,35 @@ def test_a_finished_run_carries_its_final_and_best_test(tmp_path, tiny_train_arg
     ev = runner.invoke(app, ["eval", str(run), "--episodes", "3", "--checkpoint", "latest", "--json"])
     assert ev.exit_code == 0, ev.output
     assert json.loads(ev.output)["episodes"] == 3
+
+
+_FAMILIES = {
+    "minigrid": ["--env", "SDK", "--method", "ihac", "--llm", "oracle", "--iterations", "6", "--num-envs", "2",
+                 "--set", "trajectories_per_iteration=2", "--set", "eval_every=2", "--set", "final_eval_episodes=6"],
+    "nethack": ["--env", "LavaCross", "--iterations", "4", "--num-envs", "2", "--set", "trajectories_per_iteration=2",
+                "--set", "eval_every=2", "--set", "eval_episodes=2", "--set", "final_eval_episodes=3"],
+    "crafter": ["--env", "MSP", "--iterations", "2", "--num-envs", "2", "--set", "steps_per_iteration=16",
+                "--set", "eval_every=1", "--set", "eval_episodes=1", "--set", "final_eval_episodes=2"],
+    "crafter-impala": ["--env", "MSP", "--iterations", "1", "--num-envs", "1", "--set", "network=impala",
+                       "--set", "steps_per_iteration=8", "--set", "eval_episodes=1", "--set", "final_eval_episodes=1"],
+}
+
+
+@pytest.mark.parametrize("family", list(_FAMILIES))
+def test_ihac_eval_with_no_flags_replays_the_runs_own_final_test(tmp_path, family):
+    """One evaluator: ``ihac eval RUN`` plays result.json's final test exactly (the same
+    layouts, episodes, sampling seed and determinism), and ``--checkpoint best`` its best test."""
+    args = ["train", *_FAMILIES[family], "--quiet", "--runs-dir", str(tmp_path), "--run-name", "r"]
+    assert (trained := runner.invoke(app, args)).exit_code == 0, trained.output
+    run = tmp_path / "r"
+    result = json.loads((run / "result.json").read_text())
+    for checkpoint, key in (("latest", "final_test"), ("best", "best_test")):
+        replay = runner.invoke(app, ["eval", str(run), "--checkpoint", checkpoint, "--json"])
+        assert replay.exit_code == 0, replay.output
+        stats = json.loads(replay.output)
+        recorded = result[key]
+        assert stats.pop("episodes") == recorded["test_episodes"]
+        assert stats == {k: v for k, v in recorded.items() if k not in ("checkpoint", "iteration", "env_steps",
+                                                                         "test_episodes")}
+    other = json.loads(runner.invoke(app, ["eval", str(run), "--json", "--seed", "5", "--episodes", "2"]).output)
+    assert other["episodes"] == 2
