@@ -54,7 +54,7 @@ class TrainConfig:
     checkpoint_every: int = 10  # iterations between checkpoints (resume granularity)
     tensorboard: bool = False  # also write metrics, evaluations and the ledger as TensorBoard scalars
     torch_threads: int = 1  # small MLPs run fastest single-threaded
-    # --- LLM-guided methods (DESIGN §2; paper Table 3 for MiniGrid) ---------------------
+    # --- LLM-guided methods (docs/manual.md, "Methods"; paper Table 3 for MiniGrid) ---------------------
     variant: str = ""  # ablation variant of ihac: Base | NP | NP+NS | NP+NS+IL | NP+NS+IL+TV
     pretrain_fraction: float = 0.10  # p: share of the iterations in phase I (IL)
     lambda_init: float = 1.0  # λ_0 of the annealed mixture (1-λ)π_θ + λπ_LLM
@@ -79,7 +79,7 @@ class TrainConfig:
     ks_step: float = 0.005  # ... by this much per iteration ...
     ks_min: float = 0.1  # ... down to this
     # PPO on actions sampled from the mixture μ (LLM×HRL, NP, NP+NS): behaviour = clip π_θ/μ
-    # (DESIGN §2; a trust region around μ, which also keeps the student near the teacher);
+    # (docs/manual.md, "Methods"; a trust region around μ, which also keeps the student near the teacher);
     # decoupled = clip π_θ/π_old, weighted by min(1, π_old/μ) (the mixture's policy gradient);
     # student = clip π_θ/π_old, unweighted (the IHAC authors' code). docs/manual.md compares them.
     mixture_ratio: str = "behaviour"

@@ -1,4 +1,4 @@
-"""The four MiniGrid envs: gymnasium's checker, seeding, layouts as DESIGN §3, memory map."""
+"""The four MiniGrid envs: gymnasium's checker, seeding, layouts as docs/manual.md, "Tasks", memory map."""
 
 import gymnasium as gym
 import numpy as np

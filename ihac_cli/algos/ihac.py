@@ -7,7 +7,7 @@ Eq. 1, per transition (s, a, r, s') from the phase-I rollout:
   + α · [Q_w(s, a) - (r + γ · E_{a'~π̄(·|s')} Q̄(s', a') - κ · KL(π̄(·|s') || π_LLM(·|s')))]²
 
 π̄ and Q̄ are a frozen copy of the network taken at the start of each phase-I update (the
-target network). Choices DESIGN leaves open, made here: the bootstrap and the KL(s') term
+target network). Choices the paper leaves open, made here (docs/manual.md, "Methods"): the bootstrap and the KL(s') term
 vanish where the episode terminated (a truncated episode bootstraps from its final obs);
 Q̄ and the target are clipped to [-q_max, q_max]; the critic is a Q head, and phase II's
 PPO uses V(s) = Σ_a π_θ(a|s) Q_w(s, a) from that same head (no new V head), so phase II

@@ -72,7 +72,7 @@ class PPO:
     """PPO, optionally guided by a teacher: actions from the mixture μ = (1-λ)π_θ + λπ_LLM
     (λ = 0: the student acts alone). Each step stores log π_old(a|s) (the student's) and
     log μ(a|s) (whoever acted). ``mixture_ratio`` picks the surrogate for mixture actions:
-    ``behaviour`` clips π_θ/μ (DESIGN §2's off-policy correction; a trust region around μ),
+    ``behaviour`` clips π_θ/μ (docs/manual.md, "Methods"'s off-policy correction; a trust region around μ),
     ``decoupled`` clips π_θ/π_old and weights by min(1, π_old/μ) (the mixture's policy
     gradient), ``student`` clips π_θ/π_old unweighted (the IHAC authors' code). With λ = 0
     all three are one computation."""

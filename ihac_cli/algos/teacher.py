@@ -1,7 +1,7 @@
 """π_LLM(a|s) = Σ_o P_LLM(o | Trans(s)) · ActionNet(a | o, s), for a batch of observations.
 
 The same Trans, options and ActionNet serve every method, so methods differ only in how
-they use this distribution (DESIGN §2). ``smoothing`` mixes in a little of the uniform
+they use this distribution (docs/manual.md, "Methods"). ``smoothing`` mixes in a little of the uniform
 action distribution so that KL terms against π_LLM stay finite (the ActionNet is one-hot);
 ``noise`` corrupts the option distribution (the teacher-noise studies): ``uniform`` mixes in
 uniform noise; ``systematic`` makes the teacher confidently wrong in a fraction ``noise`` of

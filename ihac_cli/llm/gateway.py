@@ -1,6 +1,6 @@
 """The gateway: P_LLM(option | Trans(s)) over the options offered in a state.
 
-Modes (DESIGN §2): ``score`` (log-likelihood of each option after the prompt, softmax;
+Modes (docs/manual.md, "The LLM teacher"): ``score`` (log-likelihood of each option after the prompt, softmax;
 deterministic, one cacheable request per option), ``sample`` (K sampled answers parsed to
 options, frequencies) and ``choice`` (one greedy answer, one-hot). An unparseable answer
 is a counted parse failure and spreads its weight uniformly. Every answer goes through

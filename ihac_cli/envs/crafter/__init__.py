@@ -1,4 +1,4 @@
-"""Crafter family: MakeStonePickaxe and MakeWoodPickaxe (paper §4.4, appendix B.4; DESIGN §5)."""
+"""Crafter family: MakeStonePickaxe and MakeWoodPickaxe (paper §4.4, appendix B.4; docs/manual.md, "Crafter")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""MiniGrid family: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (DESIGN §3)."""
+"""MiniGrid family: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (docs/manual.md, "Tasks")."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The four MiniGrid tasks of the paper (after the LLM4Teach environments), DESIGN §3.
+"""The four MiniGrid tasks of the paper (after the LLM4Teach environments), docs/manual.md, "Tasks".
 
 Every env observes a full-grid *memory map* of shape (W, H, 4), uint8:
 channels 0-2 hold (object, colour, state) of every cell seen so far (0 where never seen);

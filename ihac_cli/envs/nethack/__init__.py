@@ -1,4 +1,4 @@
-"""NetHack family through MiniHack: LavaCross and Monster (paper §4.3, appendix B.3; DESIGN §4)."""
+"""NetHack family through MiniHack: LavaCross and Monster (paper §4.3, appendix B.3; docs/manual.md, "NetHack")."""
 
 from __future__ import annotations
 
