@@ -1,4 +1,5 @@
-"""Prompt templates as data (``prompts/<Task>.toml``), rendered after the paper's appendix:
+"""Prompt templates as data (``prompts/<Task>.toml`` in the repository, installed as the package
+data of ``ihac_cli.prompts``), rendered after the paper's appendix:
 problem title, description, examples, then the observation from Trans and
 ``Choose an option from [...]`` with the options offered in that state.
 
@@ -13,17 +14,35 @@ import os
 import sys
 from dataclasses import dataclass
 from functools import cache
+from importlib import resources
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..errors import UserError
+
+if TYPE_CHECKING:
+    from importlib.resources.abc import Traversable
 
 if sys.version_info >= (3, 11):
     import tomllib
 else:  # pragma: no cover
     import tomli as tomllib
 
-#: Where the templates live: $IHAC_PROMPTS_DIR, else the repository's prompts/ folder.
-PROMPTS_DIR = Path(os.environ.get("IHAC_PROMPTS_DIR", Path(__file__).resolve().parents[2] / "prompts"))
+
+def _installed_prompts() -> Traversable:
+    """The templates shipped with the package: pyproject.toml maps the repository's prompts/
+    to ``ihac_cli.prompts``, so a wheel and an editable install both find them there."""
+    try:
+        return resources.files("ihac_cli.prompts")
+    except ModuleNotFoundError:  # pragma: no cover
+        # An editable install made before pyproject.toml had the mapping (re-run
+        # `pip install -e .`): its checkout still has the folder.
+        return Path(__file__).resolve().parents[2] / "prompts"
+
+
+#: Where the templates live: $IHAC_PROMPTS_DIR, else the package data of ``ihac_cli.prompts``.
+PROMPTS_DIR: Path | Traversable = (Path(os.environ["IHAC_PROMPTS_DIR"]) if os.environ.get("IHAC_PROMPTS_DIR")
+                                   else _installed_prompts())
 
 
 def _choose(options: list[str]) -> str:
@@ -31,6 +50,7 @@ def _choose(options: list[str]) -> str:
 
 
 STYLES = ("ihac", "baseline")
+DEFAULT_STYLE = STYLES[0]  # IHAC's prompt (title, description, examples)
 
 
 @dataclass(frozen=True)
@@ -39,7 +59,7 @@ class PromptTemplate:
     title: str
     description: str
     examples: tuple[tuple[str, tuple[str, ...], str], ...]
-    style: str = "ihac"
+    style: str = DEFAULT_STYLE
 
     @property
     def prefix(self) -> str:
@@ -60,17 +80,21 @@ class PromptTemplate:
 
 
 @cache
-def load_template(task: str, directory: Path = PROMPTS_DIR, style: str = "ihac") -> PromptTemplate:
-    """The task's prompt: ``ihac`` (title, description, examples) or ``baseline``."""
+def load_template(task: str, directory: Path | Traversable = PROMPTS_DIR, style: str = DEFAULT_STYLE) -> PromptTemplate:
+    """The task's prompt: ``ihac`` (title, description, examples) or ``baseline``.
+
+    ``directory`` is a folder (a path or a string) or an importlib.resources Traversable."""
     if style not in STYLES:
         raise UserError(f"unknown prompt style {style!r}; valid: {', '.join(STYLES)}")
     if style == "baseline":
         return PromptTemplate(task=task, title="", description="", examples=(), style="baseline")
-    path = Path(directory) / f"{task}.toml"
-    if not path.exists():
+    if isinstance(directory, (str, os.PathLike)):
+        directory = Path(directory)
+    path = directory.joinpath(f"{task}.toml")
+    if not path.is_file():
         raise UserError(f"no prompt template for {task} ({path} is missing); add prompts/{task}.toml")
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
         examples = tuple((e["observation"], tuple(e["options"]), e["answer"]) for e in data.get("examples", []))
         return PromptTemplate(task=data.get("task", task), title=data["title"], description=data["description"],
                               examples=examples)
