@@ -6,6 +6,8 @@ Importing the package registers every task with gymnasium as ``ihac/<Task>-v0``,
 has no plugin entry points; its ``module:id`` form imports the module first).
 """
 
-from .envs import all_tasks as _all_tasks
+PROGRAM = "ihac"  # the command's name (also the cache folder's and the answer sets' version key)
+
+from .envs import all_tasks as _all_tasks  # noqa: E402
 
 _all_tasks()  # importing the env families registers their gymnasium ids

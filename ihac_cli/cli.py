@@ -13,8 +13,9 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from . import rundir
+from . import PROGRAM, rundir
 from .config import parse_overrides, resolve_config
+from .llm.prompts import DEFAULT_STYLE
 from .methods import method_names, proposed, variant_names
 from .envs import get_task
 from .errors import UserError
@@ -25,7 +26,7 @@ except ImportError:  # pragma: no cover - older typer uses click itself
     from click import exceptions as click_exc
 
 app = typer.Typer(
-    name="ihac",
+    name=PROGRAM,
     help="LLM-guided hierarchical RL experiments (IHAC and its baselines).",
     no_args_is_help=True,
     add_completion=False,
@@ -491,7 +492,7 @@ def llm_ask(
     option: Annotated[list[str] | None, typer.Option("--option", help="Offer these options instead (repeatable).")] = None,
     llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
     llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
-    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = "ihac",
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = DEFAULT_STYLE,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
 ) -> None:
     """Print the teacher's distribution over the options offered for a state description."""
@@ -584,7 +585,7 @@ def llm_agree(
     seed: Annotated[int, typer.Option(min=0, help="First episode seed.")] = 0,
     llm: LLMBackend = "local", llm_mode: LLMMode = "score", llm_model: LLMModel = None, llm_base_url: LLMBaseURL = None,
     llm_api_key: LLMKey = None, llm_samples: LLMSamples = 5, llm_temperature: LLMTemp = 1.0,
-    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = "ihac",
+    llm_cache: LLMCache = None, no_llm_cache: NoLLMCache = False, prompt: PromptStyle = DEFAULT_STYLE,
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     teacher_noise: Annotated[float, typer.Option("--teacher-noise", min=0.0, max=1.0,
                                                  help="ε of the teacher-noise studies, applied as in training.")] = 0.0,
@@ -628,10 +629,10 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args or os.environ.get("IHAC_DEBUG", "") not in ("", "0")
     args = [a for a in args if a != "--debug"]
     try:
-        code = app(args=args, standalone_mode=False, prog_name="ihac")
+        code = app(args=args, standalone_mode=False, prog_name=PROGRAM)
         return code if isinstance(code, int) else 0
     except click_exc.UsageError as exc:
-        cmd = exc.ctx.command_path if exc.ctx else "ihac"
+        cmd = exc.ctx.command_path if exc.ctx else PROGRAM
         typer.echo(f"error: {exc.format_message()} (see '{cmd} --help')", err=True)
         return 2
     except click_exc.ClickException as exc:

@@ -16,7 +16,7 @@ from typing import Any
 from .algos.networks import ENCODERS
 from .envs import get_task
 from .errors import UserError
-from .methods import Method, Switches, get_method, method_names
+from .methods import Method, Switches, default_method, get_method, method_names
 
 
 @dataclass
@@ -24,7 +24,7 @@ class TrainConfig:
     """Everything that determines a run. Every field can be set with ``--set name=value``."""
 
     env: str = "SimpleDoorKey"  # task name (resolved to its canonical name)
-    method: str = "ppo"  # training algorithm
+    method: str = default_method().name  # training algorithm (ihac_cli/methods/)
     seed: int = 0  # seeds torch, the minibatch shuffler and env i with seed + i
     iterations: int = 200  # PPO iterations (rollout + update)
     num_envs: int = 8  # parallel envs in the gymnasium vector env

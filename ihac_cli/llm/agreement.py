@@ -10,6 +10,7 @@ from ..envs import Task
 from ..errors import env_calls
 from ..evaluate import run_episodes
 from .gateway import Gateway
+from .prompts import DEFAULT_STYLE
 
 
 def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray, template: str | None = None,
@@ -62,7 +63,7 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
         "task": task.name,
         "teacher": gateway.name,
         "mode": gateway.settings.mode,
-        "prompt": template or "ihac",
+        "prompt": template or DEFAULT_STYLE,
         "episodes": episodes,
         "distinct_prompts": len(distinct),
         "agreement_distinct": float(np.mean(list(distinct.values()))) if distinct else float("nan"),

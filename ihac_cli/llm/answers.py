@@ -23,6 +23,7 @@ from importlib import metadata, resources
 from pathlib import Path
 from typing import Any
 
+from .. import PROGRAM
 from ..errors import UserError
 from .backends import Usage
 from .cache import PromptCache, cache_key
@@ -96,7 +97,7 @@ def export_answers(cache: PromptCache, out: Path, task: str | None = None, model
     backend, _, model_name = models[0].partition(":")
     header = {"format": FORMAT, "version": VERSION, "backend": backend, "model": model_name,
               "tasks": sorted({e["task"] for e in entries if e["task"]}), "entries": len(lines),
-              "sha256": hashlib.sha256("\n".join(lines).encode()).hexdigest(), "ihac": _version()}
+              "sha256": hashlib.sha256("\n".join(lines).encode()).hexdigest(), PROGRAM: _version()}
     data = ("\n".join([_dumps(header), *lines]) + "\n").encode()
     from ..rundir import atomic_write_bytes
 

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from .. import PROGRAM
 from ..errors import UserError
 
 FOREIGN = "\x00foreign\x00"  # what DataDisk returns for a key or value it will not decode
@@ -57,7 +58,7 @@ def default_cache_dir() -> Path:
     if os.environ.get("IHAC_LLM_CACHE"):
         return Path(os.environ["IHAC_LLM_CACHE"])
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "ihac" / "llm"
+    return Path(base) / PROGRAM / "llm"
 
 
 class PromptCache:

@@ -24,7 +24,7 @@ from .backends import Usage
 from .cache import PromptCache, cache_key, default_cache_dir
 from .ledger import Ledger
 from .parse import parse_answer
-from .prompts import load_template
+from .prompts import DEFAULT_STYLE, load_template
 
 BACKENDS = ("local", "openai", "oracle")  # and answers:FILE (a teacher answer set, llm/answers.py)
 MODES = ("score", "sample", "choice")
@@ -114,7 +114,7 @@ class Gateway:
         picks the prompt style (``ihac`` by default, or ``baseline``)."""
         if self.backend is None:
             return self._oracle(task, options, obs)
-        style = template or "ihac"
+        style = template or DEFAULT_STYLE
         memo_key = (task.name, style, state_text, tuple(options))
         hit = self._memo.get(memo_key)
         if hit is not None:
@@ -154,7 +154,7 @@ class Gateway:
         if self.backend is None:
             self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # as _oracle does
             return
-        self._bill_hit(self._memo[(task.name, template or "ihac", state_text, tuple(options))][1])
+        self._bill_hit(self._memo[(task.name, template or DEFAULT_STYLE, state_text, tuple(options))][1])
 
     def _bill_hit(self, usages: list[Usage]) -> None:
         """A memoised answer: requested, not sent."""

@@ -13,7 +13,7 @@ import pkgutil
 from .base import Method, Switches, registry
 
 __all__ = ["Method", "Switches", "get_method", "method_names", "registry", "proposed", "variant_names",
-           "switches_of", "label_of"]
+           "switches_of", "label_of", "default_method"]
 
 _loaded = False
 
@@ -41,6 +41,11 @@ def get_method(name: str) -> Method:
         return registry()[name]
     except KeyError:
         raise UserError(f"unknown method {name!r}; valid methods: {', '.join(method_names())}") from None
+
+
+def default_method() -> Method:
+    """What ``--method`` is when not given (PPO alone)."""
+    return next(m for m in registry().values() if m.default)
 
 
 def proposed() -> Method:

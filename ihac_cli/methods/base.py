@@ -49,6 +49,8 @@ class Method:
     proposed: ClassVar[bool] = False
     #: Where it sorts in tables (lower first).
     order: ClassVar[int] = 50
+    #: What ``--method`` is when not given.
+    default: ClassVar[bool] = False
     #: Columns of its own in metrics.csv (the values come from ``update``'s losses).
     metric_columns: ClassVar[tuple[str, ...]] = ()
 

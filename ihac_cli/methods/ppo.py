@@ -11,3 +11,4 @@ class PPOMethod(Method):
     summary = "PPO alone, no teacher"
     switches = Switches(llm=False, prompt="ihac", sampling="none", il="off", distill=False, critic="v")
     order = 90
+    default = True
