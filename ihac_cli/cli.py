@@ -192,10 +192,12 @@ def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
         lines.append(f"  best checkpoint (iteration {best['iteration']}) on the same layouts: {test_line(best)}")
     led = result.get("llm") or {}
     if result.get("teacher"):
-        asked = led.get("requests", 0) + led.get("cache_hits", 0)
+        misses = led.get("misses") or 0  # queries the answer set lacked, answered uniformly
+        asked = led.get("requests", 0) + led.get("cache_hits", 0) + misses
         lines.append(f"  teacher {result['teacher']}: {asked:,} queries ({led.get('requests', 0):,} sent, "
-                     f"{led.get('cache_hits', 0):,} from the prompt cache); tokens billed {led.get('billed_tokens', 0):,}, "
-                     f"requested {led.get('requested_tokens', 0):,}")
+                     f"{led.get('cache_hits', 0):,} from the prompt cache"
+                     + (f", {misses:,} the answer set lacked, answered uniformly" if misses else "")
+                     + f"); tokens billed {led.get('billed_tokens', 0):,}, requested {led.get('requested_tokens', 0):,}")
     switch = result.get("switch")
     if switch:
         n = switch["iteration"]

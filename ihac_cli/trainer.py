@@ -189,6 +189,7 @@ def _result(cfg: TrainConfig, method: Any, run: RunState, final_test: dict[str, 
         "phase_switch_iteration": n_il if n_il else None,
         "teacher": teacher.gateway.name if teacher is not None else None,
         "llm": prog.ledger or Ledger().totals(),
+        "llm_on_miss": cfg.llm_on_miss if cfg.llm_backend.startswith("answers:") else None,  # llm.misses: uniform
         "train_steps_per_second": prog.env_steps / prog.elapsed if prog.elapsed else None,
         **({"method_state": prog.memory} if prog.memory else {}),
     }

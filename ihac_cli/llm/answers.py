@@ -25,6 +25,7 @@ from __future__ import annotations
 import gzip
 import hashlib
 import json
+import sys
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -35,7 +36,7 @@ from typing import Any, BinaryIO
 from .. import PROGRAM
 from ..errors import UserError
 from .backends import Usage
-from .cache import PromptCache, cache_key
+from .cache import PromptCache, cache_key, served
 
 FORMAT = "ihac-answers"
 VERSION = 1
@@ -82,10 +83,12 @@ def resolve_set(spec: str) -> Path:
 
 def export_answers(cache: PromptCache, out: Path, task: str | None = None, model: str | None = None) -> dict[str, Any]:
     """Write the cache's answers (those recorded with their request) as a set; returns the header.
-    ``model`` (``backend:model``) picks one model where the cache holds several."""
+    ``model`` (``backend:model``) picks one model where the cache holds several. Only a
+    model's own answers are exported as its answers: never those an answer set's on-miss
+    policy made up (``cache.served``)."""
     if cache.disk is None:
         raise UserError("the prompt cache has no disk directory to export from; pass --llm-cache DIR")
-    entries, skipped = [], 0
+    entries, skipped, not_models = [], 0, 0
     from .cache import FOREIGN
 
     for key in sorted(k for k in cache.disk.iterkeys() if k != FOREIGN):
@@ -93,8 +96,11 @@ def export_answers(cache: PromptCache, out: Path, task: str | None = None, model
         if not isinstance(record, dict) or "request" not in record:
             skipped += int(key != "__probe__")  # written by ihac 0.1, without its request
             continue
+        if not served(record):
+            not_models += 1
+            continue
         req = record["request"]
-        if task and record.get("task", "").lower() != task.lower():
+        if task and (record.get("task") or "").lower() != task.lower():
             continue
         entries.append({"key": key, "task": record.get("task"), "template": record.get("template"),
                         "request": req, "value": record["value"], "usage": record["usage"]})
@@ -108,6 +114,9 @@ def export_answers(cache: PromptCache, out: Path, task: str | None = None, model
                                                                   "written by ihac 0.1)" if skipped else ""))
     if len(models) > 1:
         raise UserError(f"the cache holds answers of several models ({', '.join(models)}); pick one with --model")
+    if not_models:
+        print(f"warning: left out {not_models} cache entries that no model answered (an answer set's "
+              "--llm-on-miss uniform answers, written by ihac 0.4.2 or older)", file=sys.stderr)
     lines = [_dumps(e) for e in entries]
     backend, _, model_name = models[0].partition(":")
     header = {"format": FORMAT, "version": VERSION, "backend": backend, "model": model_name,
@@ -343,13 +352,17 @@ def read_answers(path: Path, progress: bool = True) -> tuple[dict[str, Any], lis
 def import_answers(path: Path, cache: PromptCache, as_model: str | None = None,
                    progress: bool = True) -> dict[str, Any]:
     """Load a set into ``cache``. Entries must be the header's model's, unless ``as_model``
-    (``backend:model``) re-keys every entry as that model's answers."""
+    (``backend:model``) re-keys every entry as that model's answers. Each entry records where
+    it came from (``source``: this set's hash and the model that gave the answers)."""
     path = Path(path)
     if as_model is not None and (":" not in as_model or not all(as_model.partition(":")[::2])):
         raise UserError(f"--as-model takes BACKEND:MODEL, e.g. local:SmolLM2-135M-Instruct.Q4_1; got {as_model!r}")
     loaded = _read(path, progress, rekey=True) if as_model else load_set(path, progress)
     header, entries = loaded.header, loaded.entries
+    recorded = (f"{entries[0]['request']['backend']}:{entries[0]['request']['model']}" if entries
+                else loaded.model)
     backend, model = (as_model.split(":", 1) if as_model else (header["backend"], header["model"]))
+    source = {"from": "answers", "sha256": loaded.sha256, "model": recorded}
     big = progress and path.stat().st_size >= PROGRESS_BYTES
     bar = _Progress(path, len(entries), "importing") if big else None
     # One transaction for the lot: a write per entry would commit (and fsync) each.
@@ -357,48 +370,47 @@ def import_answers(path: Path, cache: PromptCache, as_model: str | None = None,
         for i, e in enumerate(entries):
             request = {**e["request"], "backend": backend, "model": model}
             cache.set(_request_key(request), {"value": e["value"], "usage": e["usage"], "request": request,
-                                              "task": e.get("task"), "template": e.get("template")})
+                                              "task": e.get("task"), "template": e.get("template"), "source": source})
             if bar is not None and i % 512 == 0:
                 bar.update(i)
     return {**header, "imported_as": f"{backend}:{model}"}
 
 
 class AnswersBackend:
-    """Answers from a set, as the recorded model would give them: the gateway's cache is
-    preloaded with the set (a hit bills nothing; tokens requested are as recorded), and this
-    backend is asked only about prompts the set lacks: ``error`` (default) stops the run with
-    one line, ``uniform`` answers uniformly (no tokens), ``ask:<backend>`` asks that backend."""
+    """Answers from a set, as the recorded model would give them. The gateway looks a prompt
+    up in the set (``lookup``: a hit bills nothing; tokens requested are as recorded) and asks
+    this backend's miss policy only about prompts the set lacks: ``error`` (default) stops the
+    run with one line, ``uniform`` answers uniformly (no model answered: a miss in the ledger,
+    never cached), ``ask:<backend>`` asks that backend (as that backend's own request, cached
+    and billed as its answer)."""
 
     def __init__(self, spec: str, on_miss: str = "error", fallback: Any = None):
         self.path = resolve_set(spec)
-        self.header, self.entries = read_answers(self.path)  # read once per process (load_set)
+        self.set = load_set(self.path, progress=True)
+        self.header = self.set.header
         self.kind, self.model = self.header["backend"], self.header["model"]
         self.label = f"answers:{self.kind}:{self.model}"
         self.on_miss, self.fallback = on_miss, fallback
         self.misses = 0
 
-    def preload(self, cache: PromptCache) -> None:
-        for e in self.entries:
-            cache.memory[e["key"]] = {"value": e["value"], "usage": e["usage"], "request": e["request"],
-                                      "task": e.get("task"), "template": e.get("template")}
+    @property
+    def entries(self) -> list[dict[str, Any]]:
+        return self.set.entries
 
-    def _miss(self, what: str) -> None:
+    def lookup(self, key: str) -> dict[str, Any] | None:
+        return self.set.answers.get(key)
+
+    def miss(self, what: str) -> None:
+        """A prompt the set lacks: counted; under ``error``, the run stops with one line."""
         self.misses += 1
         if self.on_miss == "error":
-            raise UserError(f"the answer set {self.path.name} holds no answer for this {what}; rerun with "
+            raise UserError(f"the answer set {self.path.name} holds no answer for {what}; rerun with "
                             "--llm-on-miss uniform or ask:local (or export a fuller set)")
 
-    def score(self, prefix: str, suffix: str, continuations: list[str]) -> tuple[list[list[float]], Usage]:
-        self._miss("prompt")
-        if self.fallback is not None:
-            return self.fallback.score(prefix, suffix, continuations)
-        return [[0.0] for _ in continuations], Usage(prompt_tokens=0)
-
-    def generate(self, prefix: str, suffix: str, *, temperature: float, max_tokens: int, seed: int) -> tuple[str, Usage]:
-        self._miss("prompt and sample")
-        if self.fallback is not None:
-            return self.fallback.generate(prefix, suffix, temperature=temperature, max_tokens=max_tokens, seed=seed)
-        return "", Usage(prompt_tokens=0)  # parses as no option: a counted failure, uniform
+    @staticmethod
+    def uniform(kind: str, options: list[str]) -> tuple[Any, Usage]:
+        """What ``uniform`` answers: equal scores, or a text that names no option."""
+        return ([[0.0] for _ in options] if kind == "score" else ""), Usage(prompt_tokens=0)
 
 
 def _version() -> str:

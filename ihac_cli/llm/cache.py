@@ -7,6 +7,13 @@ a cache directory from elsewhere is data, and an entry that is not ihac's JSON (
 written by another program or by ihac 0.1, a damaged value) is a miss with a warning, never
 unpickled. A corrupt or unwritable directory costs a one-line warning and the run continues
 uncached, unless the user insisted on that cache.
+
+An entry records where its answer came from (``source``): ``{"from": "model"}`` for what the
+model keyed by the request answered, ``{"from": "answers", "sha256": ..., "model": ...}`` for
+an answer set imported with ``ihac llm import`` (the recorded model's answers). Only those are
+served (``served``) and exported as the model's answers; an answer that no model gave (an
+answer set's ``--llm-on-miss uniform``) is never written under a model's key, and one that
+ihac 0.4.2 and older wrote there is recognised and ignored.
 """
 
 from __future__ import annotations
@@ -49,6 +56,27 @@ def _data_disk():
     return DataDisk
 
 
+MODEL = {"from": "model"}  # the source of an answer the request's own model gave
+SERVED_SOURCES = ("model", "answers")
+
+
+def served(entry: Any) -> bool:
+    """Whether a cache entry is the answer of the model its request names: given by it, or
+    recorded from it in an imported answer set. An entry without a source (ihac 0.4.2 and
+    older) is, unless it is what an answer set's uniform fallback wrote under the model's key
+    then: no tokens, and equal scores or an empty text (no model bills 0 prompt tokens)."""
+    if not isinstance(entry, dict):
+        return False
+    source = entry.get("source")
+    if source is not None:
+        return isinstance(source, dict) and source.get("from") in SERVED_SOURCES
+    usage, value = entry.get("usage") or {}, entry.get("value")
+    if usage.get("prompt_tokens") or usage.get("completion_tokens"):
+        return True
+    uniform = value == "" or (isinstance(value, list) and bool(value) and all(v == [0.0] for v in value))
+    return not uniform
+
+
 def cache_key(**parts: Any) -> str:
     return hashlib.sha256(json.dumps(parts, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
@@ -65,7 +93,7 @@ class PromptCache:
     def __init__(self, directory: Path | None, required: bool = False):
         self.memory: dict[str, Any] = {}
         self.disk = None
-        self.warned = False
+        self.warned = self.warned_unserved = False
         self.directory = directory
         if directory is None:
             return
@@ -95,6 +123,19 @@ class PromptCache:
             if value is not None:
                 self.memory[key] = value
         return value
+
+    def answer(self, key: str) -> dict[str, Any] | None:
+        """The model's own answer under ``key`` (``served``), else None: a miss. An entry no
+        model gave costs a one-line warning and is answered anew (and overwritten)."""
+        value = self.get(key)
+        if value is None or served(value):
+            return value
+        if not self.warned_unserved:
+            self.warned_unserved = True
+            print(f"warning: LLM cache {self.directory} holds answers no model gave, under a model's name (an answer "
+                  "set's --llm-on-miss uniform, written by ihac 0.4.2 or older); they are ignored and asked anew",
+                  file=sys.stderr)
+        return None
 
     def _warn_foreign(self) -> None:
         if not self.warned:

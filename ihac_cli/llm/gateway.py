@@ -4,7 +4,9 @@ Modes (docs/manual.md, "The LLM teacher"): ``score`` (log-likelihood of each opt
 deterministic, one cacheable request per option), ``sample`` (K sampled answers parsed to
 options, frequencies) and ``choice`` (one greedy answer, one-hot). An unparseable answer
 is a counted parse failure and spreads its weight uniformly. Every answer goes through
-the prompt cache and is counted in the ledger; a hit is free.
+the prompt cache (or, for ``answers:FILE``, the answer set) and is counted in the ledger; a
+hit is free. Only a model's own answers are cached under its name and served as its answers
+(``cache.served``); a prompt an answer set lacks is a ledger miss.
 """
 
 from __future__ import annotations
@@ -21,13 +23,16 @@ import numpy as np
 from ..envs import Task
 from ..errors import UserError
 from .backends import Usage
-from .cache import PromptCache, cache_key, default_cache_dir
+from .cache import MODEL, PromptCache, cache_key, default_cache_dir
 from .ledger import Ledger
 from .parse import parse_answer
 from .prompts import DEFAULT_STYLE, load_template
 
 BACKENDS = ("local", "openai", "oracle")  # and answers:FILE (a teacher answer set, llm/answers.py)
 MODES = ("score", "sample", "choice")
+#: How a query was answered: sent to a backend, a hit (the prompt cache or an answer set), or
+#: missed by an answer set and made up by its miss policy (``uniform``: no model answered).
+SENT, HIT, MISSED = "sent", "hit", "missed"
 
 
 @dataclass
@@ -96,11 +101,13 @@ class Gateway:
         self.cache = cache if cache is not None else PromptCache(
             Path(settings.cache_dir) if settings.cache_dir else None, required=cache_required)
         self.ledger = ledger or Ledger()
-        if hasattr(self.backend, "preload"):  # an answer set: its answers are cache hits
-            self.backend.preload(self.cache)
-        # First-level memo: (task, state text, options) -> (distribution, usages, failures), so
-        # a state seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
-        self._memo: dict[tuple, tuple[np.ndarray, list[Usage]]] = {}
+        # An answer set answers from itself, never from the prompt cache: a run from a set is
+        # the set's (and its miss policy's), whatever a cache holds, and what its policy makes
+        # up is never cached as the model's.
+        self.answer_set = self.backend if hasattr(self.backend, "lookup") else None
+        # First-level memo: (task, state text, options) -> (distribution, bills), so a state
+        # seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
+        self._memo: dict[tuple, tuple[np.ndarray, list[tuple[Usage, str]]]] = {}
 
     @property
     def name(self) -> str:
@@ -118,16 +125,17 @@ class Gateway:
         memo_key = (task.name, style, state_text, tuple(options))
         hit = self._memo.get(memo_key)
         if hit is not None:
-            dist, usages = hit
-            self._bill_hit(usages)
+            dist, bills = hit
+            self._bill_hit(bills)
             return dist.copy()
         prompt = load_template(task.name, style=style)
         prefix, suffix = prompt.prefix, prompt.suffix(state_text, options)
         s = self.settings
-        usages: list[Usage] = []
+        bills: list[tuple[Usage, str]] = []
+        about = (task.name, style, state_text)
         if s.mode == "score":
-            scores, usage, _ = self._ask("score", prefix, suffix, options, {}, 0, (task.name, style))
-            usages.append(usage)
+            scores, usage, how = self._ask("score", prefix, suffix, options, {}, 0, about)
+            bills.append((usage, how))
             values = [(sum(x) / len(x) if s.length_normalise else sum(x)) if x else -math.inf for x in scores]
             dist = _softmax(np.array(values, dtype=np.float64))
         else:
@@ -135,16 +143,16 @@ class Gateway:
             temperature = s.temperature if s.mode == "sample" else 0.0
             counts = np.zeros(len(options))
             params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
-            for text, usage, sent in self._ask_samples(prefix, suffix, options, params, k, (task.name, style)):
-                usages.append(usage)
+            for text, usage, how in self._ask_samples(prefix, suffix, options, params, k, about):
+                bills.append((usage, how))
                 choice = parse_answer(text, options)
                 if choice is None:
-                    self.ledger.current.parse_failures += sent  # counted once, when the answer came
+                    self.ledger.current.parse_failures += how == SENT  # counted once, when the answer came
                     counts += 1.0 / len(options)
                 else:
                     counts[choice] += 1.0
             dist = counts / counts.sum()
-        self._memo[memo_key] = (dist, usages)
+        self._memo[memo_key] = (dist, bills)
         return dist.copy()
 
     def recount(self, task: Task, state_text: str, options: list[str], template: str | None = None) -> None:
@@ -156,60 +164,106 @@ class Gateway:
             return
         self._bill_hit(self._memo[(task.name, template or DEFAULT_STYLE, state_text, tuple(options))][1])
 
-    def _bill_hit(self, usages: list[Usage]) -> None:
-        """A memoised answer: requested, not sent."""
-        for usage in usages:
-            self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
+    def _bill_hit(self, bills: list[tuple[Usage, str]]) -> None:
+        """A memoised answer: requested, not sent (a miss stays a miss: no model answered)."""
+        for usage, how in bills:
+            if how == MISSED:
+                self.ledger.miss()
+            else:
+                self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens,
+                                   completion_tokens=usage.completion_tokens)
+
+    def _keyed(self, backend: Any, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
+               index: int) -> tuple[dict, str]:
+        """(request, its cache key) for asking ``backend``."""
+        request = {"backend": backend.kind, "model": backend.model, "prompt": prefix + suffix,
+                   "options": options, "mode": kind, "params": params, "sample": index}
+        return request, cache_key(**request)
 
     def _request(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
-                 index: int) -> tuple[dict, str, dict | None]:
-        """(request, its cache key, the cached entry or None)."""
-        request = {"backend": self.backend.kind, "model": self.backend.model, "prompt": prefix + suffix,
-                   "options": options, "mode": kind, "params": params, "sample": index}
-        key = cache_key(**request)
-        return request, key, self.cache.get(key)
+                 index: int, backend: Any = None) -> tuple[dict, str, dict | None]:
+        """(request, its cache key, the model's own cached answer or None) for asking
+        ``backend`` (default: the model, or an answer set's ``ask:`` backend)."""
+        request, key = self._keyed(backend or self._target(), kind, prefix, suffix, options, params, index)
+        return request, key, self.cache.answer(key)
 
-    def _hit(self, cached: dict) -> tuple[Any, Usage, bool]:
+    def _hit(self, cached: dict) -> tuple[Any, Usage, str]:
         usage = Usage(**cached["usage"])
         self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
-        return cached["value"], usage, False
+        return cached["value"], usage, HIT
 
     def _sent(self, request: dict, key: str, value: Any, usage: Usage, seconds: float,
-              about: tuple[str, str]) -> tuple[Any, Usage, bool]:
+              about: tuple[str, ...]) -> tuple[Any, Usage, str]:
         self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
                            seconds=seconds)
         self.cache.set(key, {"value": value, "usage": asdict(usage), "request": request, "task": about[0],
-                             "template": about[1]})
-        return value, usage, True
+                             "template": about[1], "source": MODEL})
+        return value, usage, SENT
+
+    def _from_set(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict, index: int,
+                  about: tuple[str, ...]) -> tuple[Any, Usage, str] | None:
+        """An answer set's answer (a hit), or its miss policy's: ``uniform`` (a miss, cached
+        nowhere), an error, or None where the policy asks another backend."""
+        _, key = self._keyed(self.answer_set, kind, prefix, suffix, options, params, index)
+        entry = self.answer_set.lookup(key)
+        if entry is not None:
+            return self._hit(entry)
+        task, style, state = (*about, "", "", "")[:3]
+        what = f"this prompt ({task}, {style} prompt, {state!r}" + (f", sample {index})" if kind != "score" else ")")
+        self.answer_set.miss(what)  # raises under --llm-on-miss error
+        if self.answer_set.fallback is not None:
+            return None
+        self.ledger.miss()
+        value, usage = self.answer_set.uniform(kind, options)
+        return value, usage, MISSED
+
+    def _target(self) -> Any:
+        """The backend asked when the cache lacks an answer: the model, or an answer set's
+        ``ask:`` backend (asked as itself: its answers are cached and billed as its own)."""
+        return self.answer_set.fallback if self.answer_set is not None else self.backend
 
     def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
-             index: int, about: tuple[str, str] = ("", "")) -> tuple[Any, Usage, bool]:
-        """(answer, usage, whether it was sent to the backend rather than read from the cache).
+             index: int, about: tuple[str, ...] = ("", "")) -> tuple[Any, Usage, str]:
+        """(answer, usage, how it was answered: ``SENT`` to the backend, a ``HIT`` of the
+        cache or answer set, ``MISSED`` by an answer set and made up by its policy).
         ``about`` (task, prompt style) is stored beside the answer for ``ihac llm export``."""
-        request, key, cached = self._request(kind, prefix, suffix, options, params, index)
+        if self.answer_set is not None:
+            got = self._from_set(kind, prefix, suffix, options, params, index, about)
+            if got is not None:
+                return got
+        backend = self._target()
+        request, key, cached = self._request(kind, prefix, suffix, options, params, index, backend)
         if cached is not None:
             return self._hit(cached)
         start = time.perf_counter()
         if kind == "score":
-            value, usage = self.backend.score(prefix, suffix, options)
+            value, usage = backend.score(prefix, suffix, options)
         else:
-            value, usage = self.backend.generate(prefix, suffix, temperature=params["temperature"],
-                                                 max_tokens=params["max_tokens"], seed=self._seed(index))
+            value, usage = backend.generate(prefix, suffix, temperature=params["temperature"],
+                                            max_tokens=params["max_tokens"], seed=self._seed(index))
         return self._sent(request, key, value, usage, time.perf_counter() - start, about)
 
     def _seed(self, index: int) -> int:
         return self.settings.seed * 1_000_003 + index
 
     def _ask_samples(self, prefix: str, suffix: str, options: list[str], params: dict, k: int,
-                     about: tuple[str, str]) -> list[tuple[Any, Usage, bool]]:
+                     about: tuple[str, ...]) -> list[tuple[Any, Usage, str]]:
         """``_ask`` for samples 0..k-1. A backend with ``generate_many`` decodes the samples the
         cache lacks side by side (the same answers, seeded per sample; the call's seconds
         split evenly among them); each answer is cached and billed on its own."""
-        many = getattr(self.backend, "generate_many", None)
+        backend = self._target()
+        many = getattr(backend, "generate_many", None)
         if many is None or k == 1:
             return [self._ask("generate", prefix, suffix, options, params, i, about) for i in range(k)]
-        looked = [self._request("generate", prefix, suffix, options, params, i) for i in range(k)]
-        missing = [i for i, (_, _, cached) in enumerate(looked) if cached is None]
+        out: list[tuple[Any, Usage, str] | None] = [None] * k
+        looked = {}
+        for i in range(k):
+            if self.answer_set is not None:
+                out[i] = self._from_set("generate", prefix, suffix, options, params, i, about)
+                if out[i] is not None:
+                    continue
+            looked[i] = self._request("generate", prefix, suffix, options, params, i, backend)
+        missing = [i for i, (_, _, cached) in looked.items() if cached is None]
         fresh: dict[int, tuple[str, Usage]] = {}
         seconds = 0.0
         if missing:
@@ -218,13 +272,9 @@ class Gateway:
                            seeds=[self._seed(i) for i in missing])
             seconds = (time.perf_counter() - start) / len(missing)
             fresh = dict(zip(missing, answers))
-        out = []
-        for i, (request, key, cached) in enumerate(looked):
-            if cached is not None:
-                out.append(self._hit(cached))
-            else:
-                out.append(self._sent(request, key, *fresh[i], seconds, about))
-        return out
+        for i, (request, key, cached) in looked.items():
+            out[i] = self._hit(cached) if cached is not None else self._sent(request, key, *fresh[i], seconds, about)
+        return out  # type: ignore[return-value]
 
     def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
         if obs is None:

@@ -1,4 +1,11 @@
-"""The token ledger: what every iteration of a run asked of the LLM and what it cost."""
+"""The token ledger: what every iteration of a run asked of the LLM and what it cost.
+
+Every teacher query is one of: a request sent to a backend, a cache hit (the prompt cache or
+an answer set), or a miss (a prompt the answer set lacks, answered by ``--llm-on-miss
+uniform``: no model answered). A miss that ``ask:<backend>`` sends on is that backend's
+request (or cache hit). Records written before misses were counted (ihac 0.4.2 and older)
+lack ``misses``: ``LedgerRow.from_dict`` reads them as 0.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +21,12 @@ class LedgerRow:
     requested_tokens: int = 0  # prompt + completion as if there were no cache
     parse_failures: int = 0  # answers (newly received) that named no offered option
     seconds: float = 0.0
+    misses: int = 0  # queries an answer set lacked, answered uniformly by its miss policy (no model)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> LedgerRow:
+        """A row from a record (a checkpoint, result.json); fields it lacks (an older ihac) are 0."""
+        return cls(**{f.name: data[f.name] for f in fields(cls) if data.get(f.name) is not None})
 
     @property
     def billed_tokens(self) -> int:
@@ -44,6 +57,9 @@ class Ledger:
             row.completion_tokens += completion_tokens
         else:
             row.cache_hits += 1
+
+    def miss(self) -> None:
+        self.current.misses += 1
 
     def parse_failure(self) -> None:
         self.current.parse_failures += 1
