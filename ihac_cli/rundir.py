@@ -1,6 +1,7 @@
 """Run directories: atomic writes, config/provenance, CSV logs and checkpoints.
 
-Layout of ``runs/<name>/``: ``config.json`` (resolved config, versions, git commit),
+Layout of ``runs/<name>/``: ``config.json`` (resolved config, versions, git commit, and the
+sha256 of every input file the run reads: ``inputs``),
 ``metrics.csv`` (one row per iteration), ``eval.csv`` (one row per evaluation),
 ``checkpoints/latest.pt`` and ``checkpoints/best.pt``, and ``result.json`` once finished.
 """
@@ -171,8 +172,63 @@ def create_run_dir(runs_dir: Path, name: str, cfg: TrainConfig) -> Path:
         "git": git_commit(),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "inputs": recorded_inputs(cfg),
     })
     return run_dir
+
+
+def _sha256(data: bytes) -> str:
+    import hashlib
+
+    return hashlib.sha256(data).hexdigest()
+
+
+def recorded_inputs(cfg: TrainConfig) -> dict[str, Any]:
+    """The files a run reads besides its config, each by content hash: the answer set of
+    ``--llm answers:FILE`` (``llm_answers``: its answers' sha256, which names the set's
+    content whatever its path or compression, and its file's) and the task's prompt template
+    where the teacher is an LLM asked with IHAC's prompt (``prompt_template``). Reports group
+    runs of one set by ``inputs.llm_answers.sha256``; ``--resume`` refuses a changed input."""
+    out: dict[str, Any] = {}
+    sw = cfg.switches
+    if not sw.llm or cfg.llm_backend == "oracle":
+        return out
+    if cfg.llm_backend.startswith("answers:"):
+        from .llm.answers import load_set, resolve_set
+
+        out["llm_answers"] = load_set(resolve_set(cfg.llm_backend[len("answers:"):])).record()
+    from .llm import prompts
+
+    if sw.prompt == prompts.DEFAULT_STYLE:  # the baseline prompt reads no file
+        from .envs import get_task
+
+        template = prompts.PROMPTS_DIR.joinpath(f"{get_task(cfg.env).name}.toml")
+        try:
+            out["prompt_template"] = {"path": str(template), "sha256": _sha256(template.read_bytes())}
+        except OSError:
+            pass  # the run fails on it with its own error
+    return out
+
+
+def check_inputs(run_dir: Path, cfg: TrainConfig) -> None:
+    """Refuse to resume a run whose inputs changed since it started (one line naming the
+    file and the fix); a run recorded before inputs were (ihac 0.4.2 and older) is not checked."""
+    try:
+        recorded = json.loads((Path(run_dir) / CONFIG).read_text()).get("inputs")
+    except (OSError, ValueError, AttributeError):
+        return  # load_run_config has refused a corrupt config.json already
+    if not isinstance(recorded, dict):
+        return
+    now = recorded_inputs(cfg)
+    names = {"llm_answers": "the answer set", "prompt_template": "the prompt template"}
+    for name, before in recorded.items():
+        after = now.get(name) or {}
+        if not isinstance(before, dict) or before.get("sha256") == after.get("sha256"):
+            continue
+        path = after.get("path") or before.get("path")
+        raise UserError(f"{names.get(name, name)} {path} changed since {run_dir} started (sha256 "
+                        f"{str(before.get('sha256'))[:12]}, now {str(after.get('sha256') or 'missing')[:12]}); put the original "
+                        f"back to resume it, or start a new run with the new one")
 
 
 def load_run_config(run_dir: Path) -> TrainConfig:

@@ -84,6 +84,8 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     # denormals, which x86 computes ~10x slower (fused Adam took 7 ms a step on TwoDoorKey).
     # Flushing them changes no metric (tested bit for bit): they are far below a weight's ULP.
     torch.set_flush_denormal(True)
+    if resume:
+        rundir.check_inputs(run_dir, cfg)  # its answer set or prompt template changed since it began: refused
     with _resumable(run_dir), env_calls():
         run = (RunState.restore if resume else RunState.start)(cfg, task, Path(run_dir), lambda: make_teacher(cfg, task))
     prog, teacher = run.progress, run.teacher
