@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -15,10 +17,10 @@ from rich.table import Table
 
 from . import PROGRAM, rundir
 from .config import parse_overrides, resolve_config
+from .envs import get_task
+from .errors import Interrupted, UserError
 from .llm.prompts import DEFAULT_STYLE
 from .methods import method_names, proposed, variant_names
-from .envs import get_task
-from .errors import UserError
 
 try:  # typer >= 0.22 vendors its own click
     from typer._click import exceptions as click_exc
@@ -162,15 +164,79 @@ def train(
             from .tensorboard import require_tensorboard
 
             require_tensorboard()
-        if cfg.llm_backend.startswith("answers:"):  # a missing or damaged set fails before the run exists
-            from .llm.answers import read_answers, resolve_set
-
-            read_answers(resolve_set(cfg.llm_backend[len("answers:"):]))
+        check_teacher(cfg)
         run_dir = rundir.create_run_dir(runs_dir, run_name or rundir.default_run_name(cfg), cfg)
     err.print(f"run directory: {run_dir}")
-    result = run_training(cfg, run_dir, resume=resume is not None, progress=not quiet)
+    try:
+        with _signals_end_the_command():
+            result = run_training(cfg, run_dir, resume=resume is not None, progress=not quiet)
+    except (KeyboardInterrupt, Interrupted) as exc:
+        code = exc.exit_code if isinstance(exc, Interrupted) else 130
+        typer.echo(f"interrupted ({signal.Signals(code - 128).name}): {run_dir} keeps everything up to its last "
+                   f"checkpoint; continue it with 'ihac train --resume {run_dir}'", err=True)
+        raise typer.Exit(code) from None
+    except UserError as exc:
+        if resume is None and cfg.llm_on_miss == "error" and "holds no answer for this" in str(exc):
+            # --resume would ask the same prompt again, and refuses a changed --llm-on-miss.
+            raise UserError(f"{str(exc).split('; rerun with')[0]}; {run_dir} keeps the run up to its last checkpoint, "
+                            "but it cannot go on with this set: rerun the same 'ihac train' command with "
+                            f"--llm-on-miss uniform (or ask:local) --run-name {run_dir.name}-on-miss, or export a "
+                            "fuller set") from None
+        raise
     for line in run_summary(cfg, result, run_dir):
         out.print(line, highlight=False, soft_wrap=True)
+
+
+def check_teacher(cfg: Any) -> None:
+    """What can be wrong with a run's teacher before anything trains, checked before its run
+    directory exists (afterwards the fix would meet 'already exists'): the settings, an
+    answer set that cannot be read or holds another model's answers than it names, and an
+    openai backend (also as --llm-on-miss ask:openai) without a base URL or a model."""
+    from dataclasses import replace
+
+    from .trainer import llm_settings
+
+    settings = llm_settings(cfg)
+    asked = [settings.backend]
+    if settings.backend.startswith("answers:"):
+        from .llm.answers import read_answers, resolve_set
+
+        path = resolve_set(settings.backend[len("answers:"):])
+        header, _ = read_answers(path)  # also refuses a set holding another model's answers than it names
+        named = f"{header['backend']}:{header['model']}"
+        if cfg.llm_model and cfg.llm_model != header["model"]:
+            raise UserError(f"the answer set {path.name} holds the answers of {named}, not of --llm-model "
+                            f"{cfg.llm_model}; drop --llm-model (the set names its model) or use that model's set")
+        if settings.on_miss.startswith("ask:"):
+            asked.append(settings.on_miss[len("ask:"):])
+    if "openai" in asked and cfg.switches.llm:
+        from .llm.gateway import make_backend
+
+        make_backend(replace(settings, backend="openai")).client.close()  # checks the URL, model and key's scheme
+
+
+@contextmanager
+def _signals_end_the_command() -> Iterator[None]:
+    """SIGTERM raises ``Interrupted`` in this process (not in a worker it forks) while the
+    block runs, so a run killed politely says how to go on instead of vanishing."""
+    me = os.getpid()
+
+    def handler(signum: int, frame: Any) -> None:
+        if os.getpid() != me:  # a forked worker: die as SIGTERM would
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
+            return
+        raise Interrupted(signum)
+
+    try:
+        previous = signal.signal(signal.SIGTERM, handler)
+    except ValueError:  # not the main thread: leave signals alone
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def run_summary(cfg: Any, result: dict[str, Any], run_dir: Path) -> list[str]:
@@ -375,6 +441,14 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
             table.add_row(r.name, sweep.status(target / r.name), *[str(d[k]) for k in shown])
         out.print(table)
         return
+    checked = set()
+    for r in runs:  # a teacher that cannot work fails before any run directory exists
+        cfg = resolve_config(**{**base, **r.overrides})
+        teacher = (cfg.llm_backend, cfg.llm_model, cfg.llm_base_url, cfg.llm_on_miss, cfg.llm_allow_insecure,
+                   cfg.switches.llm)
+        if teacher not in checked:
+            check_teacher(cfg)
+            checked.add(teacher)
     target.mkdir(parents=True, exist_ok=True)
     configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
     outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True),
@@ -631,8 +705,12 @@ def main(argv: list[str] | None = None) -> int:
     debug = "--debug" in args or os.environ.get("IHAC_DEBUG", "") not in ("", "0")
     args = [a for a in args if a != "--debug"]
     try:
-        code = app(args=args, standalone_mode=False, prog_name=PROGRAM)
+        with _signals_end_the_command():  # SIGTERM ends any command as one line, like Ctrl-C
+            code = app(args=args, standalone_mode=False, prog_name=PROGRAM)
         return code if isinstance(code, int) else 0
+    except Interrupted as exc:
+        typer.echo(f"interrupted ({signal.Signals(exc.signum).name})", err=True)
+        return exc.exit_code
     except click_exc.UsageError as exc:
         cmd = exc.ctx.command_path if exc.ctx else PROGRAM
         typer.echo(f"error: {exc.format_message()} (see '{cmd} --help')", err=True)
@@ -641,7 +719,7 @@ def main(argv: list[str] | None = None) -> int:
         typer.echo(f"error: {exc.format_message()}", err=True)
         return exc.exit_code
     except (typer.Abort, KeyboardInterrupt):
-        typer.echo("aborted", err=True)
+        typer.echo("interrupted (SIGINT)", err=True)
         return 130
     except typer.Exit as exc:
         return exc.exit_code

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from .config import TrainConfig, with_added_fields
-from .errors import UserError
+from .errors import UserError, write_advice
 
 CONFIG, METRICS, EVAL, RESULT = "config.json", "metrics.csv", "eval.csv", "result.json"
 LATEST, BEST = "checkpoints/latest.pt", "checkpoints/best.pt"
@@ -49,7 +49,7 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         if tmp:
             Path(tmp).unlink(missing_ok=True)
         raise UserError(f"cannot write {path}: {exc.strerror or exc}; the previous version is intact; "
-                        "free space (or fix the disk) and rerun (a run continues with --resume)") from None
+                        f"{write_advice(exc, path.parent)} and rerun (a run continues with --resume)") from None
     except BaseException:
         if tmp:
             Path(tmp).unlink(missing_ok=True)
@@ -165,7 +165,8 @@ def create_run_dir(runs_dir: Path, name: str, cfg: TrainConfig) -> Path:
     try:
         run_dir.mkdir(parents=True)
     except OSError as exc:
-        raise UserError(f"cannot create run directory {run_dir}: {exc.strerror}; choose a writable --runs-dir") from None
+        raise UserError(f"cannot create run directory {run_dir}: {exc.strerror}; "
+                        f"{write_advice(exc, run_dir.parent)}, or choose another --runs-dir") from None
     atomic_write_json(run_dir / CONFIG, {
         "config": cfg.to_dict(),
         "versions": versions(),

@@ -193,3 +193,115 @@ def test_set_reaches_the_fields_with_options_of_their_own(tmp_path):
         assert both.output.strip() == (f"error: {' '.join(option)} and --set {pair} both set {pair.split('=')[0]}; "
                                        "give one of them")
     assert not (tmp_path / "x").exists()
+
+
+def test_a_teacher_that_cannot_work_fails_before_the_run_directory_exists(tmp_path, monkeypatch):
+    """Once the run directory exists, the fix ('add --llm-base-url') meets 'already exists'."""
+    import gzip
+
+    from ihac_cli.llm.answers import shipped_sets
+
+    for var in ("IHAC_LLM_BASE_URL", "IHAC_LLM_MODEL", "IHAC_LLM_ON_MISS", "IHAC_LLM"):
+        monkeypatch.delenv(var, raising=False)
+    lines = gzip.decompress(shipped_sets()["smollm2-135m"].read_bytes()).decode().splitlines()
+    header = json.loads(lines[0])
+    foreign = tmp_path / "renamed.jsonl"  # its header names another model than its answers are of
+    foreign.write_text("\n".join([json.dumps({**header, "model": "Other-7B"}), *lines[1:]]) + "\n")
+    runs = tmp_path / "runs"
+    cases = [(["--llm", "openai", "--llm-model", "m"], "the openai backend needs --llm-base-url"),
+             (["--llm", "answers:smollm2-135m", "--llm-on-miss", "ask:openai"], "the openai backend needs --llm-base-url"),
+             (["--llm", f"answers:{foreign}"], "holds answers of local:SmolLM2-135M-Instruct.Q4_1"),
+             (["--llm", "answers:smollm2-135m", "--llm-model", "Other-7B"], "not of --llm-model Other-7B")]
+    for args, needle in cases:
+        result = runner.invoke(app, ["train", "--method", "ihac", "--runs-dir", str(runs), *args])
+        assert result.exit_code == 2 and needle in result.output, (args, result.output)
+        assert len(result.output.strip().splitlines()) == 1 and not runs.exists(), args
+    sweep = runner.invoke(app, ["ablate", "--variant", "Base", "--seeds", "0", "--runs-dir", str(runs),
+                                "--llm", "openai", "--set", "llm_model=m"])
+    assert sweep.exit_code == 2 and "needs --llm-base-url" in sweep.output and not runs.exists()
+
+
+def test_a_prompt_the_answer_set_lacks_mid_run_advises_a_command_that_works(tmp_path):
+    # The shipped set holds score-mode answers only: asked in sample mode it misses at once.
+    args = ["train", "--env", "SDK", "--method", "ihac", "--llm", "answers:smollm2-135m", "--llm-mode", "sample",
+            "--runs-dir", str(tmp_path), "--no-llm-cache", "--iterations", "2", "--num-envs", "2", "--quiet",
+            "--set", "trajectories_per_iteration=2", "--set", "eval_every=1", "--set", "eval_episodes=1",
+            "--set", "final_eval_episodes=1"]
+    missed = runner.invoke(app, args)
+    assert missed.exit_code == 2 and "holds no answer" in missed.output
+    advice = "--llm-on-miss uniform (or ask:local) --run-name SimpleDoorKey-ihac-seed0-on-miss"
+    assert advice in " ".join(missed.output.split())
+    assert (tmp_path / "SimpleDoorKey-ihac-seed0" / "config.json").exists()  # kept, not deleted
+    followed = runner.invoke(app, [*args, "--llm-on-miss", "uniform", "--run-name", "SimpleDoorKey-ihac-seed0-on-miss"])
+    assert followed.exit_code == 0, followed.output
+
+
+def test_ctrl_c_ends_a_run_with_how_to_resume(tmp_path, monkeypatch):
+    import ihac_cli.trainer
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ihac_cli.trainer, "train", interrupted)
+    result = runner.invoke(app, ["train", "--env", "SDK", "--runs-dir", str(tmp_path), "--quiet"])
+    run = tmp_path / "SimpleDoorKey-ppo-seed0"
+    assert result.exit_code == 130
+    assert result.output.strip().splitlines()[-1] == (f"interrupted (SIGINT): {run} keeps everything up to its last "
+                                                      f"checkpoint; continue it with 'ihac train --resume {run}'")
+
+
+@pytest.mark.parametrize("signame", ["SIGTERM", pytest.param("SIGINT", marks=pytest.mark.slow)])
+def test_a_run_killed_politely_says_how_to_resume_and_resumes(tmp_path, signame):
+    """SIGTERM (a scheduler, a container stopping) and SIGINT (Ctrl-C) on a real run: one line, the
+    conventional exit status, and the advice it gives works (SIGINT's path is the same but for
+    the signal; the in-process Ctrl-C test above covers it by default)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    run = tmp_path / "r"
+    cmd = [sys.executable, "-m", "ihac_cli.cli", "train", "--env", "SDK", "--runs-dir", str(tmp_path), "--run-name", "r",
+           "--iterations", "40", "--num-envs", "2", "--quiet", "--set", "trajectories_per_iteration=2",
+           "--set", "eval_every=1000", "--set", "eval_episodes=1", "--set", "checkpoint_every=1",
+           "--set", "final_eval_episodes=1"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while not (run / "checkpoints" / "latest.pt").exists() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    proc.send_signal(getattr(signal, signame))
+    _, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + getattr(signal, signame), stderr
+    assert stderr.strip().splitlines()[-1] == (f"interrupted ({signame}): {run} keeps everything up to its last "
+                                               f"checkpoint; continue it with 'ihac train --resume {run}'")
+    assert not (run / "result.json").exists()
+    resumed = runner.invoke(app, ["train", "--resume", str(run), "--quiet"])
+    assert resumed.exit_code == 0, resumed.output
+    assert json.loads((run / "result.json").read_text())["iterations"] == 40
+
+
+@pytest.mark.parametrize("errno_name,advice", [("EACCES", "is not writable: check its permissions"),
+                                               ("EROFS", "is not writable: check its permissions"),
+                                               ("ENOSPC", "free space and rerun"), ("EIO", "fix the disk and rerun")])
+def test_a_failed_write_gets_the_advice_its_errno_needs(tmp_path, monkeypatch, errno_name, advice):
+    import errno
+    import os
+
+    from ihac_cli import rundir
+    from ihac_cli.config import resolve_config
+
+    runs = tmp_path / "runs"
+    run = rundir.create_run_dir(runs, "r", resolve_config())
+    for name, text in (("eval.csv", "iteration,env_steps,success_rate\n1,10,0.5\n"), ("result.json", "{}")):
+        (run / name).write_text(text)
+    code = getattr(errno, errno_name)
+
+    def refuse(*args, **kwargs):
+        raise OSError(code, os.strerror(code))
+
+    monkeypatch.setattr(rundir.tempfile, "mkstemp", refuse)
+    result = runner.invoke(app, ["archive", str(runs), "--out", str(tmp_path / "results")])
+    assert result.exit_code == 2
+    line = " ".join(result.output.split())
+    assert line.startswith(f"error: cannot write {tmp_path / 'results' / 'r'}") and advice in line
+    assert ("free space" in line) == (errno_name == "ENOSPC") and ("fix the disk" in line) == (errno_name == "EIO")
