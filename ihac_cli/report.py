@@ -89,6 +89,7 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
 
     out = Collection()
     versions: dict[str, list[Path]] = {}
+    cpus: dict[str, int] = {}  # CPU kind -> finished runs ("unknown": recorded before ihac kept it)
     for config_path in sorted(Path(runs_dir).rglob(rundir.CONFIG)):
         path = config_path.parent
         sweep_json = path.parent / "sweep.json"
@@ -147,10 +148,16 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
             continue
         out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))
         versions.setdefault(written_by, []).append(path)
+        kind = rundir.cpu_kind(meta.get("host"))
+        cpus[kind] = cpus.get(kind, 0) + 1
     if len(versions) > 1:
         out.notes.append("finished runs were written by several ihac-cli versions ("
                          + ", ".join(f"{v}: {len(p)} runs" for v, p in sorted(versions.items()))
                          + "); they share one config schema, so they are grouped together")
+    if len(cpus) > 1:  # another CPU may run other kernels (AVX2 vs AVX512): the same seed can differ in the last bits
+        out.notes.append("finished runs come from several CPU kinds ("
+                         + ", ".join(f"{k}: {n} runs" for k, n in sorted(cpus.items(), key=lambda kv: (kv[0] == "unknown", kv[0])))
+                         + "); a seed rerun on another kind may not reproduce bit for bit")
     return out
 
 

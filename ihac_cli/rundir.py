@@ -128,9 +128,75 @@ def atomic_torch_save(path: Path, obj: Any) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+#: The packages a run's numbers depend on: ihac, torch and numpy, and every env family's
+#: upstream (MiniGrid; NetHack: nle and minihack; Crafter).
+VERSIONED = ("ihac-cli", "torch", "numpy", "gymnasium", "minigrid", "nle", "minihack", "crafter")
+#: The instruction-set extensions that change which kernels torch and MKL run (and so the
+#: last bits of a float result): recorded when the CPU has them.
+ISA_FLAGS = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx512bw", "avx512vl", "avx512_vnni",
+             "avx512_bf16", "avx_vnni", "amx_tile", "amx_bf16", "amx_int8", "asimd", "sve", "sve2")
+#: Environment variables that pin the numeric path or the threads (recorded when set).
+NUMERIC_ENV = ("MKL_CBWR", "ATEN_CPU_CAPABILITY", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+
+
+def cpu_info(cpuinfo: str | None = None) -> dict[str, Any]:
+    """The CPU's model name (/proc/cpuinfo, else ``platform.processor()``), the ``ISA_FLAGS``
+    it has, and a short hash of all its flags (two CPUs of one model name can still differ)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text(errors="replace")
+        except OSError:
+            cpuinfo = ""
+    model, flags = None, None
+    for line in cpuinfo.splitlines():
+        key, _, value = (part.strip() for part in line.partition(":"))
+        if model is None and key in ("model name", "cpu model", "Model") and value:
+            model = value
+        elif flags is None and key in ("flags", "Features"):
+            flags = set(value.split())
+    import hashlib
+
+    return {"cpu_model": model or platform.processor() or platform.machine() or "unknown",
+            "isa_flags": [f for f in ISA_FLAGS if f in (flags or ())],
+            "cpu_flags_sha256": hashlib.sha256(" ".join(sorted(flags)).encode()).hexdigest()[:12] if flags else None}
+
+
+def torch_cpu_info() -> dict[str, Any]:
+    """What torch computes with on this CPU: the kernels' capability (AVX2, AVX512, ...), the
+    BLAS and LAPACK it was built with, MKL/oneDNN, and its thread counts."""
+    import re
+
+    shown = torch.__config__.show()
+
+    def built(key: str) -> str | None:
+        found = re.search(rf"{key}=([^,\s]+)", shown)
+        return found.group(1) if found else None
+
+    capability = getattr(torch.backends.cpu, "get_cpu_capability", None)
+    return {"cpu_capability": capability() if capability else None, "blas": built("BLAS_INFO"),
+            "lapack": built("LAPACK_INFO"), "mkl": torch.backends.mkl.is_available(),
+            "mkldnn": torch.backends.mkldnn.is_available(), "num_threads": torch.get_num_threads(),
+            "num_interop_threads": torch.get_num_interop_threads()}
+
+
+def host_info() -> dict[str, Any]:
+    """config.json's ``host``: the machine a run was created on, as far as it can change numbers."""
+    return {"platform": platform.platform(), "cpus": os.cpu_count(), **cpu_info(), "torch": torch_cpu_info(),
+            "env": {k: os.environ[k] for k in NUMERIC_ENV if k in os.environ}}
+
+
+def cpu_kind(host: Any) -> str:
+    """A run's CPU as ``ihac report`` groups it: model name and torch's kernel capability
+    ("unknown" for a record made before ihac kept them)."""
+    if not isinstance(host, dict) or not host.get("cpu_model"):
+        return "unknown"
+    capability = (host.get("torch") or {}).get("cpu_capability") if isinstance(host.get("torch"), dict) else None
+    return f"{host['cpu_model']} ({capability})" if capability else str(host["cpu_model"])
+
+
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}
-    for pkg in ("ihac-cli", "torch", "numpy", "gymnasium", "minigrid"):
+    for pkg in VERSIONED:
         try:
             out[pkg] = metadata.version(pkg)
         except metadata.PackageNotFoundError:
@@ -172,7 +238,7 @@ def create_run_dir(runs_dir: Path, name: str, cfg: TrainConfig) -> Path:
         "versions": versions(),
         "git": git_commit(),
         "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        "host": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "host": host_info(),
         "inputs": recorded_inputs(cfg),
     })
     return run_dir

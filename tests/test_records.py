@@ -191,3 +191,48 @@ def test_archive_of_one_run_writes_nothing_outside_out(trained, tmp_path):
     assert result.exit_code == 0, result.output
     assert (out / "result.json").exists() and not (out.parent / "sweep.json").exists()
     assert [p.name for p in out.parent.iterdir()] == ["one"]
+
+
+# --- provenance: the CPU and torch's numeric path, and every env family's upstream ---
+def test_a_runs_provenance_records_the_cpu_torch_and_every_family(trained, tmp_path, monkeypatch):
+    meta = json.loads((trained / "config.json").read_text())
+    host, versions = meta["host"], meta["versions"]
+    assert {"minigrid", "nle", "minihack", "crafter", "gymnasium", "torch", "numpy"} <= set(versions)
+    assert isinstance(host["cpu_model"], str) and host["cpu_model"]
+    assert isinstance(host["isa_flags"], list) and isinstance(host["env"], dict)
+    import torch
+
+    assert host["torch"]["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert host["torch"]["num_threads"] >= 1 and {"blas", "lapack", "mkl", "mkldnn"} <= set(host["torch"])
+    from ihac_cli import rundir
+    from ihac_cli.config import resolve_config
+
+    monkeypatch.setenv("MKL_CBWR", "COMPATIBLE")
+    monkeypatch.setenv("ATEN_CPU_CAPABILITY", "avx2")
+    run = rundir.create_run_dir(tmp_path, "r", resolve_config())
+    env = json.loads((run / "config.json").read_text())["host"]["env"]
+    assert env["MKL_CBWR"] == "COMPATIBLE" and env["ATEN_CPU_CAPABILITY"] == "avx2"
+    intel = rundir.cpu_info("processor\t: 0\nmodel name\t: Intel(R) Xeon(R) Gold 6248\nflags\t\t: fpu sse4_2 avx avx2 fma "
+                            "avx512f\nprocessor\t: 1\nmodel name\t: Intel(R) Xeon(R) Gold 6248\n")
+    assert intel["cpu_model"] == "Intel(R) Xeon(R) Gold 6248" and intel["isa_flags"] == ["sse4_2", "avx", "avx2", "fma",
+                                                                                         "avx512f"]
+    arm = rundir.cpu_info("processor\t: 0\nFeatures\t: fp asimd sve\nCPU part\t: 0xd0c\n")
+    assert arm["isa_flags"] == ["asimd", "sve"] and arm["cpu_model"] and len(arm["cpu_flags_sha256"]) == 12
+
+
+def test_the_report_notes_records_from_several_cpu_kinds(trained, tmp_path):
+    root = tmp_path / "runs"
+    for seed, host in enumerate([{"cpu_model": "Xeon A", "torch": {"cpu_capability": "AVX512"}},
+                                 {"cpu_model": "Xeon A", "torch": {"cpu_capability": "AVX512"}},
+                                 {"cpu_model": "EPYC B", "torch": {"cpu_capability": "AVX2"}},
+                                 {"platform": "Linux", "cpus": 2}]):  # as ihac recorded it before
+        run = _copy(trained, root, f"s{seed}", seed)
+        meta = json.loads((run / "config.json").read_text())
+        meta["host"] = host
+        (run / "config.json").write_text(json.dumps(meta))
+    result = runner.invoke(app, ["report", "--runs", str(root), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert ("note: finished runs come from several CPU kinds (EPYC B (AVX2): 1 runs, Xeon A (AVX512): 2 runs, "
+            "unknown: 1 runs)") in " ".join(result.output.split())
+    same = runner.invoke(app, ["report", "--runs", str(root / "s0"), "--out", str(tmp_path / "one")])
+    assert same.exit_code == 0 and "CPU kinds" not in same.output
