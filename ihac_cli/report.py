@@ -286,8 +286,8 @@ def distinct_runs(frame: pd.DataFrame) -> tuple[pd.DataFrame, list[tuple[str, st
 
 #: While ``build`` makes its tables: the cells that average fewer runs than their row's seeds
 #: (a value the protocol allows to be "not available", e.g. ``avg_steps_success`` of a run
-#: whose final test had no successful episode), for one note beside the tables.
-_partial: list[str] | None = None
+#: whose final test had no successful episode), as (table, entry), for a note beside them.
+_partial: list[tuple[str, str]] | None = None
 
 
 def _averaged(g: pd.DataFrame, values: Any, column: str) -> Any:
@@ -297,7 +297,10 @@ def _averaged(g: pd.DataFrame, values: Any, column: str) -> Any:
         who = " ".join(str(x) for x in (first.get("env"), first.get("variant") or first.get("label")) if x)
         where = [f"{first['iterations']} it"] + [str(x) for x in (first.get("sweep_dir"), first.get("setting_label"))
                                                   if isinstance(x, str) and x]
-        entry = f"{who} [{', '.join(where)}] {column} {len(values)}/{len(g)}"
+        kind = first.get("sweep_kind")
+        table = ("ablation" if kind == "ablate" else f"sensitivity-{first.get('sweep_param')}" if kind == "sensitivity"
+                 else str(first.get("table")))
+        entry = (table, f"{who} [{', '.join(where)}] {column} {len(values)}/{len(g)}")
         if entry not in _partial:
             _partial.append(entry)
     return values
@@ -757,18 +760,22 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         partial = _partial
     finally:
         _partial = None
+    def partial_note(entries: list[str]) -> str:
+        return ("some cells average fewer runs than their row's seeds, the runs whose value is not available "
+                "(avg_steps_success: no successful episode in the final test): " + "; ".join(entries))
+
     if partial:
-        found.notes.append("some cells average fewer runs than their row's seeds, the runs whose value is not "
-                           "available (avg_steps_success: no successful episode in the final test): "
-                           + "; ".join(partial))
-    found.footer = [f"left out: {path} ({why})" for path, why in found.skipped] + \
-        ([f"note: {found.notes[-1]}"] if partial else [])
+        found.notes.append(partial_note(list(dict.fromkeys(e for _, e in partial))))
+    found.footer = [f"left out: {path} ({why})" for path, why in found.skipped]
+    # Each table's Markdown notes its own such cells.
+    footers = {name: found.footer + ([f"note: {partial_note(mine)}"] if mine else [])
+               for name in tables for mine in [[e for t, e in partial if t == name]]}
     figures: list[Path] = []
     if out_dir is None:
         return {"found": found, "tables": tables, "figures": figures, "frame": frame}
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
-        write_table(out_dir, name, rows, tuple(formats), footer=found.footer)
+        write_table(out_dir, name, rows, tuple(formats), footer=footers[name])
     kept = set(once["path"]) if not once.empty else set()
     plain = [r for r in found.finished if not _grid_study(r) and str(r.path) in kept]
     if plain:

@@ -111,6 +111,7 @@ def test_a_value_the_protocol_allows_to_be_missing_is_averaged_with_an_honest_co
     assert "note: some cells average fewer runs than their row's seeds" in text
     assert "SimpleDoorKey PPO [2 it] avg_steps_success 1/3" in text
     assert "avg_steps_success 1/3" in (out / "table1.md").read_text()
+    assert "note:" not in (out / "tokens.md").read_text()  # each table notes its own cells
 
 
 def test_result_json_is_strict_json_and_an_old_nan_record_reads_the_same(trained, tmp_path):
