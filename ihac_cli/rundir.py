@@ -9,13 +9,17 @@ sha256 of every input file the run reads: ``inputs``),
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import math
 import os
 import platform
+import re
 import subprocess
 import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
@@ -56,13 +60,52 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         raise
 
 
+#: The records ihac writes in a run directory, all through atomic_write_bytes.
+RECORDS = (CONFIG, METRICS, EVAL, RESULT, LATEST, BEST, LATEST_WEIGHTS)
+#: The lock file of the run's one writer (``exclusive``).
+LOCK = ".ihac.lock"
+
+
 def remove_stale_temps(run_dir: Path) -> int:
-    """Delete the temp files a killed writer left (``.<name>.<random>.tmp``, never a record
-    itself); a run directory has one writer at a time, so any there now is stale."""
-    stale = [p for p in Path(run_dir).rglob(".*.tmp") if p.is_file()]
-    for p in stale:
-        p.unlink(missing_ok=True)
-    return len(stale)
+    """Delete the temp files a killed writer of this run left: ``.<record>.<8 random>.tmp``
+    (mkstemp's names) beside one of the run's own records, and nothing else, so a file of the
+    user's is never touched. Call it holding the run's lock: then no writer is alive."""
+    removed = 0
+    for record in RECORDS:
+        target = Path(run_dir) / record
+        if not target.parent.is_dir() or target.parent.is_symlink():
+            continue
+        pattern = re.compile(rf"\.{re.escape(target.name)}\.[a-z0-9_]{{8}}\.tmp")
+        for path in target.parent.iterdir():
+            if pattern.fullmatch(path.name) and path.is_file() and not path.is_symlink():
+                path.unlink(missing_ok=True)
+                removed += 1
+    return removed
+
+
+@contextmanager
+def exclusive(run_dir: Path) -> Iterator[None]:
+    """One writer per run directory: an OS lock (flock) on ``RUN/.ihac.lock``, held while the
+    block runs and released by the OS when the process ends, however it ends."""
+    path = Path(run_dir) / LOCK
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise UserError(f"cannot lock {run_dir}: {exc.strerror}; check the directory's permissions") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+        os.close(fd)
+        raise UserError(f"{run_dir} is in use by another ihac process (pid {holder}); wait for it to end "
+                        "(or stop it) before training or resuming this run") from None
+    try:
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
 
 
 def atomic_write_json(path: Path, obj: Any) -> None:

@@ -8,6 +8,7 @@ the rows the uninterrupted run would have produced.
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -113,9 +114,9 @@ class RunState:
         if teacher is not None and teacher.noise_met is not None:
             # A checkpoint of an older ihac kept no count: report none rather than a partial one.
             teacher.noise_met = dict(progress.noise_met) if progress.noise_met is not None else None
-        # Rows written after the checkpoint are recomputed identically; drop them.
-        metrics = [r for r in rundir.read_csv(run_dir / rundir.METRICS) if int(r["iteration"]) <= progress.iteration]
-        evals = [r for r in rundir.read_csv(run_dir / rundir.EVAL) if int(r["iteration"]) <= progress.iteration]
+        metrics, evals = _verified_records(cfg, run_dir, progress)
+        if progress.best is not None and (run_dir / rundir.BEST).exists():
+            _check_best(run_dir / rundir.BEST)
         return cls(cfg, run_dir, algo, make_vector_env(task, cfg.num_envs, ckpt["envs"]), ckpt["rollout"], teacher,
                    progress, metrics, evals)
 
@@ -136,6 +137,58 @@ class RunState:
     def save_best(self) -> None:
         rundir.atomic_torch_save(self.run_dir / rundir.BEST, {"net": self.algo.net.state_dict(),
                                                               "iteration": self.progress.iteration})
+
+
+def _rows_up_to(path: Path, iteration: int) -> list[dict[str, Any]]:
+    """The rows of a record up to the checkpoint's iteration (rows written after it are
+    recomputed identically); None where the file is damaged."""
+    try:
+        rows = rundir.read_csv(path)
+        if any(None in row or None in row.values() for row in rows[:-1]):
+            return None  # a row with too many or too few fields before the last
+        # The last row may be one the kill cut short, if it came after the checkpoint.
+        kept = [r for r in rows if r.get("iteration") not in (None, "") and int(r["iteration"]) <= iteration]
+    except (ValueError, UnicodeDecodeError, csv.Error):
+        return None
+    if any(None in row.values() for row in kept):
+        return None
+    return kept
+
+
+def _verified_records(cfg: TrainConfig, run_dir: Path, progress: RunProgress) -> tuple[list, list]:
+    """metrics.csv and eval.csv as the checkpoint left them: one row per iteration up to it, one
+    per evaluation, their last rows the checkpoint's counters. Anything else (a truncated or
+    edited file) is refused: the rows it lost cannot be recomputed, so resuming it would be
+    silently incomplete."""
+    n = progress.iteration
+    metrics = _rows_up_to(run_dir / rundir.METRICS, n)
+    evals = _rows_up_to(run_dir / rundir.EVAL, n)
+    wanted_evals = [i for i in range(1, n + 1) if i % cfg.eval_every == 0 or i == cfg.iterations]
+    problem = None
+    if metrics is None or [int(r["iteration"]) for r in metrics] != list(range(1, n + 1)):
+        problem = (rundir.METRICS, f"{len(metrics or [])} readable rows up to iteration {n}, the checkpoint's")
+    elif n and (int(metrics[-1]["env_steps"]) != progress.env_steps or int(metrics[-1]["episodes"]) != progress.episodes):
+        problem = (rundir.METRICS, f"its row {n} does not hold the checkpoint's env steps and episodes")
+    elif evals is None or [int(r["iteration"]) for r in evals] != wanted_evals:
+        problem = (rundir.EVAL, f"{len(evals or [])} readable rows for the {len(wanted_evals)} evaluations up to "
+                                f"iteration {n}")
+    elif evals and progress.last_eval and (int(evals[-1]["env_steps"]) != progress.last_eval["env_steps"]
+                                           or float(evals[-1]["success_rate"]) != progress.last_eval["success_rate"]):
+        problem = (rundir.EVAL, "its last row is not the checkpoint's last evaluation")
+    if problem:
+        raise UserError(f"{run_dir / problem[0]} does not match the checkpoint ({problem[1]}): rows it lost cannot be "
+                        "recomputed, so the run cannot be resumed exactly; restore the file from a copy or start "
+                        "the run again")
+    return metrics, evals
+
+
+def _check_best(path: Path) -> None:
+    """The best checkpoint must load now, not after the rest of the run has trained."""
+    try:
+        torch.load(path, weights_only=True)["net"]
+    except Exception as exc:
+        raise UserError(f"{path} is damaged ({exc.__class__.__name__}); restore it from a copy, or delete it to "
+                        "resume without it (the final test then stands in for the best checkpoint's)") from None
 
 
 def _obs_shape(task: Task) -> tuple[int, ...]:

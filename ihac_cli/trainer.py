@@ -76,7 +76,12 @@ def _resumable(run_dir: Path) -> Iterator[None]:
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run (or continue) training in ``run_dir``; returns the contents of result.json."""
+    """Run (or continue) training in ``run_dir``, as its only writer; returns result.json's contents."""
+    with rundir.exclusive(run_dir):
+        return _train(cfg, Path(run_dir), resume, progress)
+
+
+def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dict[str, Any]:
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     method, eval_columns = cfg.method_plugin, [*EVAL_COLUMNS, *task.outcomes]
     torch.set_num_threads(cfg.torch_threads)
