@@ -13,8 +13,8 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
-from .algos.networks import ENCODERS
 from .envs import get_task
+from .envs.encoders import ENCODERS
 from .errors import UserError
 from .methods import Method, Switches, default_method, get_method, method_names
 
@@ -44,7 +44,7 @@ class TrainConfig:
     normalize_advantages: bool = True
     hidden: int = 64  # hidden units of the 2-layer actor and critic MLPs
     network: str = ""  # a task's named network preset (Crafter: impala = encoder, hidden, aux_every as the paper's)
-    encoder: str = "ego"  # input to the MLPs: ego (agent-centred) | flat memory map; a family's own (algos/networks.py)
+    encoder: str = "ego"  # input to the MLPs: ego (agent-centred) | flat memory map; a family's own (envs/<family>/network.py)
     reward: str = ""  # the env's reward: "" = the task's default; another the task offers (Crafter: upstream)
     eval_every: int = 20  # iterations between evaluations (also after the last one)
     eval_episodes: int = 5  # held-out layouts per evaluation, drawn afresh each time (evaluate.py)

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from ihac_cli.algos.networks import ActorCritic, egocentric
+from ihac_cli.algos.networks import ActorCritic
 from ihac_cli.envs import get_task
+from ihac_cli.envs.minigrid.network import egocentric
 
 DIRS = [(1, 0), (0, 1), (-1, 0), (0, -1)]
 

@@ -16,7 +16,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ...algos.networks import Encoder, register_encoder
+from ..encoders import Encoder, register_encoder
 from .layout import AREA, LAYOUT, N_IDS, PIXELS
 
 RADIUS = 7

@@ -5,7 +5,7 @@ from __future__ import annotations
 import gymnasium as gym
 
 from ..base import STANDARD_COLUMNS, ReportTable, Task, gym_factory
-from . import skills
+from . import network, skills  # noqa: F401  (network registers the ego and flat encoders)
 from .rooms import ACTION_NAMES, KeyInBoxEnv, RandomBoxKeyEnv, SimpleDoorKeyEnv, TwoDoorKeyEnv
 
 FAMILY = "minigrid"

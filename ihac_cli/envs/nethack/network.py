@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from nle import nethack as nh
 from torch import nn
 
-from ...algos.networks import Encoder, register_encoder
+from ..encoders import Encoder, register_encoder
 from . import layout
 
 RADIUS = 9
