@@ -63,6 +63,17 @@ def _result(path: Path) -> dict:
         "llm": {k: v for k, v in (data.get("llm") or {}).items() if k not in TIMING and k != "seconds"}}
 
 
+def _canon(value: object) -> str:
+    """JSON text with NaN written as null (result.json writes null for NaN since 0.5)."""
+    def clean(v: object) -> object:
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list):
+            return [clean(x) for x in v]
+        return None if isinstance(v, float) and v != v else v
+    return json.dumps(clean(value), sort_keys=True)
+
+
 def _common(x: dict, other: dict) -> dict:
     return {k: _common(v, other[k]) if isinstance(v, dict) and isinstance(other[k], dict) else v
             for k, v in x.items() if k in other}
@@ -81,7 +92,7 @@ def compare(old: Path, new: Path) -> int:
                 y = [{k: r[k] for k in common} for r in y]
             else:
                 x, y = _common(x, y), _common(y, x)
-            if json.dumps(x, sort_keys=True) != json.dumps(y, sort_keys=True):  # NaN equals NaN here
+            if _canon(x) != _canon(y):
                 bad += 1
                 print(f"DIFFERS {name}/{fname}")
     print(f"{len(MATRIX)} runs compared, {bad} files differ")

@@ -86,7 +86,7 @@ def test_report_filters_and_no_runs(runs, tmp_path):
     empty = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--env", "KIB"])
     assert empty.exit_code == 2 and "no finished runs" in empty.output
     unknown = runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--method", "dqn"])
-    assert unknown.exit_code == 2 and "unknown --method 'dqn'; valid: ppo, ihac" in unknown.output
+    assert unknown.exit_code == 2 and "unknown --method 'dqn'; valid: ihac, ihac+, llm4teach, jsrl, llmxhrl, ppo" in unknown.output
     assert runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path), "--method", "PPO"]).exit_code == 0
     missing = runner.invoke(app, ["report", "--runs", str(tmp_path / "none")])
     assert missing.exit_code == 2 and "not a directory" in missing.output

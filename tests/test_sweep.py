@@ -195,11 +195,11 @@ def test_shipped_grids_resolve_by_name(tmp_path):
     assert short.exit_code == 0 and "(60 runs)" in short.output
     ppo = runner.invoke(app, ["sweep", "--grid", "table1-500-ppo", "--runs-dir", str(tmp_path), "--dry-run"])
     assert ppo.exit_code == 0 and "(20 runs)" in ppo.output
-    for name, runs in (("nethack", "(24 runs)"), ("crafter", "(12 runs)")):
+    for name, runs in (("nethack", "(24 runs)"), ("crafter", "(12 runs)"), ("crafter-1m", "(15 runs)"), ("jsrl", "(3 runs)")):
         family = runner.invoke(app, ["sweep", "--grid", name, "--runs-dir", str(tmp_path), "--dry-run"])
         assert family.exit_code == 0 and runs in family.output, family.output
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
-    assert missing.exit_code == 2 and "shipped grids: crafter, nethack, switch, table1, table1-500, table1-500-ppo, table1-embedded, teacher-quality" in missing.output
+    assert missing.exit_code == 2 and "shipped grids: crafter, crafter-1m, jsrl, nethack, switch, table1, table1-500, table1-500-ppo, table1-embedded, teacher-quality" in missing.output
     assert not list(tmp_path.iterdir())
 
 
