@@ -17,13 +17,16 @@ starts from the phase-I critic.
 from __future__ import annotations
 
 import copy
+from typing import TYPE_CHECKING
 
 import torch
 from torch import nn
 
-from ..config import TrainConfig
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
+
+if TYPE_CHECKING:
+    from ..config import TrainConfig
 
 
 def kl(p_log: torch.Tensor, q_log: torch.Tensor) -> torch.Tensor:

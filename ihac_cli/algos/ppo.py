@@ -12,17 +12,19 @@ from __future__ import annotations
 import copy
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
 
-from ..config import TrainConfig
 from ..errors import env_calls
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
+
+if TYPE_CHECKING:
+    from ..config import TrainConfig
 
 
 def mixture(pi_theta: torch.Tensor, pi_llm: torch.Tensor, lam: float) -> torch.Tensor:
