@@ -116,26 +116,10 @@ def test_phase_two_critic_is_the_phase_one_q_head():
 def test_each_teacher_query_is_asked_once_across_rollouts():
     """Phase I asks about s' at a rollout's end; the next rollout's first step reuses that
     answer instead of asking (and counting) it again."""
-    from ihac_cli.algos.ppo import RolloutState
-    from ihac_cli.algos.teacher import Teacher
-    from ihac_cli.envs import get_task
-    from ihac_cli.llm.gateway import Gateway, LLMSettings
-    from ihac_cli.runstate import env_seeds, make_vector_env
+    from tests.rollouts import counted_rollout_setup
 
-    task = get_task("SDK")
-    cfg = dataclasses.replace(TrainConfig(), method="ihac", num_envs=3, trajectories_per_iteration=2).validate()
-    algo = PPO(cfg, (10, 10, 4), task.n_actions, task.max_steps)
-    asked = []
-
-    class Counting(Teacher):
-        def batch(self, obs):
-            asked.append(len(obs))
-            return super().batch(obs)
-
-    teacher = Counting(task, Gateway(LLMSettings(backend="oracle").validate()))
-    envs = make_vector_env(task, cfg.num_envs)
-    obs, _ = envs.reset(seed=env_seeds(0, cfg.num_envs))
-    state = RolloutState(obs=obs, ep_return=np.zeros(3, np.float32), ep_length=np.zeros(3, np.int64))
+    algo, envs, state, teacher, asked = counted_rollout_setup("ihac")
+    cfg = algo.cfg
     expected = 0
     for _ in range(3):
         algo.collect(envs, state, teacher, lam=0.9)

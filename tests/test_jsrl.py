@@ -1,20 +1,14 @@
 """JSRL: the teacher acts for the first h steps of each episode, h shrinking on a curriculum."""
 
-import dataclasses
 import json
 
-import numpy as np
 from typer.testing import CliRunner
 
-from ihac_cli.algos.ppo import PPO, RolloutState
-from ihac_cli.algos.teacher import Teacher
 from ihac_cli.cli import app
-from ihac_cli.config import TrainConfig, resolve_config
-from ihac_cli.envs import get_task
-from ihac_cli.llm.gateway import Gateway, LLMSettings
+from ihac_cli.config import resolve_config
 from ihac_cli.methods import get_method
 from ihac_cli.methods.jsrl import STAGES, WINDOW
-from ihac_cli.runstate import env_seeds, make_vector_env
+from tests.rollouts import counted_rollout_setup
 from tests.test_determinism_resume import (
     test_resume_after_sigkill_loses_and_duplicates_no_row as resume_exactly,
 )
@@ -23,20 +17,7 @@ runner = CliRunner()
 
 
 def _rollout(h: int):
-    task = get_task("SDK")
-    cfg = dataclasses.replace(TrainConfig(), method="jsrl", num_envs=3, trajectories_per_iteration=4).validate()
-    algo = PPO(cfg, (10, 10, 4), task.n_actions, task.max_steps)
-    asked = []
-
-    class Counting(Teacher):
-        def batch(self, obs):
-            asked.append(len(obs))
-            return super().batch(obs)
-
-    teacher = Counting(task, Gateway(LLMSettings(backend="oracle").validate()))
-    envs = make_vector_env(task, cfg.num_envs)
-    obs, _ = envs.reset(seed=env_seeds(0, cfg.num_envs))
-    state = RolloutState(obs=obs, ep_return=np.zeros(3, np.float32), ep_length=np.zeros(3, np.int64))
+    algo, envs, state, teacher, asked = counted_rollout_setup("jsrl", trajectories=4)
     algo.collect(envs, state, teacher, teacher_acts=lambda s: s.ep_length < h)
     return algo, teacher, asked
 
