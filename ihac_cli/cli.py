@@ -16,11 +16,13 @@ from rich.console import Console
 from rich.table import Table
 
 from . import PROGRAM, rundir
-from .config import parse_overrides, resolve_config
-from .envs import get_task
+from .algos.teacher import NOISE_KINDS
+from .config import LLM_BACKENDS, LLM_MODES, LLM_ON_MISS, TrainConfig, one_of, parse_overrides, resolve_config
+from .envs import describe_tasks, family_defaults, get_task
 from .errors import Interrupted, UserError
 from .llm.prompts import DEFAULT_STYLE
-from .methods import method_names, proposed, variant_names
+from .methods import default_method, method_names, proposed, variant_names
+from .sweep import shipped_grids
 
 try:  # typer >= 0.22 vendors its own click
     from typer._click import exceptions as click_exc
@@ -57,8 +59,8 @@ RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="IHAC_RUNS_DIR", hel
 Positive = functools.partial(typer.Option, min=1)
 
 
-LLMBackend = Annotated[str, typer.Option("--llm", "--backend", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle.")]
-LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice.")]
+LLMBackend = Annotated[str, typer.Option("--llm", "--backend", envvar="IHAC_LLM", help=f"Teacher backend: {one_of(LLM_BACKENDS)}.")]
+LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help=f"{one_of(LLM_MODES)}.")]
 LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
                                              help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
 LLMBaseURL = Annotated[str | None, typer.Option("--llm-base-url", envvar="IHAC_LLM_BASE_URL",
@@ -69,6 +71,11 @@ LLMSamples = Annotated[int, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPL
 LLMTemp = Annotated[float, typer.Option("--llm-temperature", envvar="IHAC_LLM_TEMPERATURE", min=0.0, help="Sampling temperature.")]
 LLMCache = Annotated[Path | None, typer.Option("--llm-cache", envvar="IHAC_LLM_CACHE", help="Prompt cache directory [default: user cache dir].")]
 NoLLMCache = Annotated[bool, typer.Option("--no-llm-cache", help="Do not read or write the disk cache.")]
+
+
+def _families() -> str:
+    """The family names ``--env`` takes, each with the task it selects."""
+    return ", ".join(f"{family} ({task})" for family, task in family_defaults().items())
 
 
 def _with_set(ctx: typer.Context, pairs: list[str], options: dict[str, tuple[str, str, Any]]) -> dict[str, Any]:
@@ -95,8 +102,9 @@ def _with_set(ctx: typer.Context, pairs: list[str], options: dict[str, tuple[str
 @user_errors
 def train(
     ctx: typer.Context,
-    env: Annotated[str | None, typer.Option("--env", "-e", help="Task: SimpleDoorKey, TwoDoorKey, KeyInBox, RandomBoxKey (or SDK/TDK/KIB/RBK) [default: SimpleDoorKey].")] = None,
-    method: Annotated[str | None, typer.Option(help=f"Algorithm: {', '.join(method_names())} [default: ppo].")] = None,
+    env: Annotated[str | None, typer.Option("--env", "-e", help=f"Task: {describe_tasks()}; or a family: "
+                                                               f"{_families()} [default: {TrainConfig.env}].")] = None,
+    method: Annotated[str | None, typer.Option(help=f"Algorithm: {', '.join(method_names())} [default: {default_method().name}].")] = None,
     seed: Annotated[int | None, typer.Option(min=0, help="Random seed; 0 is a seed like any other [default: 0].")] = None,
     iterations: Annotated[int | None, Positive(help="Training iterations [default: 200].")] = None,
     num_envs: Annotated[int | None, Positive("--num-envs", help="Parallel envs [default: 8].")] = None,
@@ -108,9 +116,10 @@ def train(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     tensorboard: Annotated[bool, typer.Option("--tensorboard", help="Also write TensorBoard scalars under RUN_DIR/tensorboard "
                                                                     "(pip install 'ihac-cli[tensorboard]').")] = False,
-    variant: Annotated[str | None, typer.Option(help="Ablation variant of ihac: Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV.")] = None,
-    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend: local, openai or oracle [default: local].")] = None,
-    llm_mode: Annotated[str | None, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help="score, sample or choice [default: the method's].")] = None,
+    variant: Annotated[str | None, typer.Option(help=f"Ablation variant of {proposed().name}: {', '.join(variant_names())}.")] = None,
+    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help=f"Teacher backend: {one_of(LLM_BACKENDS)} "
+                                                                             f"[default: {TrainConfig.llm_backend}].")] = None,
+    llm_mode: Annotated[str | None, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help=f"{one_of(LLM_MODES)} [default: the method's].")] = None,
     llm_model: LLMModel = None,
     llm_base_url: LLMBaseURL = None,
     llm_samples: Annotated[int | None, typer.Option("--llm-samples", envvar="IHAC_LLM_SAMPLES", min=1, help="K answers in sample mode [default: 5].")] = None,
@@ -120,8 +129,8 @@ def train(
     llm_allow_insecure: Annotated[bool, typer.Option("--llm-allow-insecure", help="Allow sending the API key over plain "
                                                      "HTTP to a server off loopback.")] = False,
     llm_on_miss: Annotated[str | None, typer.Option("--llm-on-miss", envvar="IHAC_LLM_ON_MISS",
-                                                    help="--llm answers:FILE, a prompt the set lacks: error, uniform, "
-                                                         "ask:local or ask:openai [default: error].")] = None,
+                                                    help=f"--llm answers:FILE, a prompt the set lacks: {one_of(LLM_ON_MISS)} "
+                                                         f"[default: {TrainConfig.llm_on_miss}].")] = None,
 ) -> None:
     """Train an agent; writes config.json, metrics.csv, eval.csv, checkpoints and result.json."""
     from .trainer import train as run_training
@@ -521,8 +530,7 @@ def sensitivity(
 def sweep_cmd(
     ctx: typer.Context,
     grid: Annotated[Path, typer.Option("--grid", help="JSON/TOML file (base = {...}, grid = {field = [values]}) "
-                                                      "or a shipped grid: table1 (5,000 iterations), table1-500, table1-embedded, "
-                                                      "table1-500-ppo, switch, teacher-quality, nethack, crafter.")],
+                                                      f"or a shipped grid: {', '.join(shipped_grids())}.")],
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
     only: Annotated[list[str] | None, typer.Option("--only", help="Run only part of the grid: FIELD=V1,V2 "
@@ -665,7 +673,7 @@ def llm_agree(
     as_json: Annotated[bool, typer.Option("--json", help="Machine-readable output.")] = False,
     teacher_noise: Annotated[float, typer.Option("--teacher-noise", min=0.0, max=1.0,
                                                  help="ε of the teacher-noise studies, applied as in training.")] = 0.0,
-    noise_kind: Annotated[str, typer.Option("--teacher-noise-kind", help="uniform or systematic.")] = "uniform",
+    noise_kind: Annotated[str, typer.Option("--teacher-noise-kind", help=f"{one_of(NOISE_KINDS)}.")] = TrainConfig.teacher_noise_kind,
     noise_seed: Annotated[int, typer.Option("--noise-seed", min=0, help="The run seed the systematic noise is drawn "
                                                                        "with.")] = 0,
 ) -> None:
@@ -677,8 +685,8 @@ def llm_agree(
     load_template(task.name, style=prompt)
     gw = _gateway(llm, llm_mode, llm_model, llm_base_url, llm_api_key, llm_samples, llm_temperature, llm_cache,
                   no_llm_cache)
-    if noise_kind not in ("uniform", "systematic"):
-        raise UserError(f"--teacher-noise-kind must be uniform or systematic, got {noise_kind!r}")
+    if noise_kind not in NOISE_KINDS:
+        raise UserError(f"--teacher-noise-kind must be {one_of(NOISE_KINDS)}, got {noise_kind!r}")
     stats = agreement(gw, task, episodes, seed, template=prompt, noise=(teacher_noise, noise_kind, noise_seed))
     if as_json:
         typer.echo(rundir.strict_json(stats))

@@ -13,10 +13,25 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
+from .algos.ppo import MIXTURE_RATIOS
+from .algos.teacher import NOISE_KINDS
 from .envs import get_task
 from .envs.encoders import ENCODERS
 from .errors import UserError
+from .llm.gateway import BACKENDS as LLM_BACKENDS
+from .llm.gateway import MODES as LLM_MODES
 from .methods import Method, Switches, default_method, get_method, method_names
+
+#: ``--llm-on-miss``: what a teacher answer set (``--llm answers:FILE``) does with a prompt it
+#: lacks. llm/answers.py and llm/gateway.py implement them; the list belongs beside them and
+#: is defined here until llm/ exports it.
+LLM_ON_MISS = ("error", "uniform", "ask:local", "ask:openai")
+
+
+def one_of(values: tuple[str, ...] | list[str]) -> str:
+    """``a, b or c``: the valid values of a list, for messages and help texts."""
+    values = list(values)
+    return values[0] if len(values) == 1 else f"{', '.join(values[:-1])} or {values[-1]}"
 
 
 @dataclass
@@ -152,16 +167,16 @@ class TrainConfig:
                             f"--method {self.method} has no phase I")
         if self.lambda_interval <= 0 or self.llm_samples <= 0 or self.llm_max_tokens <= 0:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
-        if self.llm_backend not in ("local", "openai", "oracle") and not self.llm_backend.startswith("answers:"):
-            raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: local, openai, oracle, answers:FILE")
-        if self.mixture_ratio not in ("student", "decoupled", "behaviour"):
-            raise UserError(f"mixture_ratio must be student, decoupled or behaviour; got {self.mixture_ratio!r}")
-        if self.llm_on_miss not in ("error", "uniform", "ask:local", "ask:openai"):
-            raise UserError(f"llm_on_miss must be error, uniform, ask:local or ask:openai; got {self.llm_on_miss!r}")
-        if self.teacher_noise_kind not in ("uniform", "systematic"):
-            raise UserError(f"teacher_noise_kind must be uniform or systematic, got {self.teacher_noise_kind!r}")
-        if self.llm_mode not in ("", "score", "sample", "choice"):
-            raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: score, sample, choice")
+        if self.llm_backend not in LLM_BACKENDS and not self.llm_backend.startswith("answers:"):
+            raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: {', '.join(LLM_BACKENDS)}, answers:FILE")
+        if self.mixture_ratio not in MIXTURE_RATIOS:
+            raise UserError(f"mixture_ratio must be {one_of(MIXTURE_RATIOS)}; got {self.mixture_ratio!r}")
+        if self.llm_on_miss not in LLM_ON_MISS:
+            raise UserError(f"llm_on_miss must be {one_of(LLM_ON_MISS)}; got {self.llm_on_miss!r}")
+        if self.teacher_noise_kind not in NOISE_KINDS:
+            raise UserError(f"teacher_noise_kind must be {one_of(NOISE_KINDS)}, got {self.teacher_noise_kind!r}")
+        if self.llm_mode not in ("", *LLM_MODES):
+            raise UserError(f"unknown LLM mode {self.llm_mode!r}; valid: {', '.join(LLM_MODES)}")
         task = get_task(self.env)
         if self.network and self.network not in task.networks:
             offered = ", ".join(task.networks) or "none"

@@ -28,8 +28,7 @@ from .envs.base import ReportColumn, ReportTable
 from .errors import UserError
 from .methods import label_of, proposed
 from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, record_problem, runs_frame
-
-SWEEP_FIELD = {"p": "pretrain_fraction", "r": "alpha", "lambda": "lambda_decay", "teacher-noise": "teacher_noise"}
+from .sweep import SENSITIVITY as SWEEP_FIELD  # a sensitivity sweep's --param -> the config field it varies
 
 
 @dataclass

@@ -70,6 +70,10 @@ class EpisodeStats:
         }
 
 
+#: ``TrainConfig.mixture_ratio``: the surrogates for mixture actions (``PPO.update``).
+MIXTURE_RATIOS = ("behaviour", "decoupled", "student")
+
+
 class PPO:
     """PPO, optionally guided by a teacher: actions from the mixture μ = (1-λ)π_θ + λπ_LLM
     (λ = 0: the student acts alone). Each step stores log π_old(a|s) (the student's) and

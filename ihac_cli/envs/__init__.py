@@ -10,7 +10,8 @@ from functools import lru_cache
 from ..errors import UserError
 from .base import STANDARD_COLUMNS, Option, ReportTable, Task
 
-__all__ = ["Option", "ReportTable", "Task", "all_tasks", "get_task", "report_table", "task_names"]
+__all__ = ["Option", "ReportTable", "Task", "all_tasks", "describe_tasks", "family_defaults", "get_task",
+           "report_table", "task_names"]
 
 
 @lru_cache(maxsize=1)
@@ -48,12 +49,24 @@ def task_names() -> list[str]:
     return [t.name for t in all_tasks()]
 
 
+def describe_tasks() -> str:
+    """Every task with its abbreviations, in words: ``SimpleDoorKey (SDK), TwoDoorKey (TDK/TwoDoor), ...``."""
+    return ", ".join(f"{t.name} ({'/'.join(t.aliases)})" if t.aliases else t.name for t in all_tasks())
+
+
+def family_defaults() -> dict[str, str]:
+    """Family name -> the task the name selects (``--env minigrid``: SimpleDoorKey)."""
+    aliases = _registry()[1]
+    families = dict.fromkeys(t.family for t in all_tasks())
+    return {f: aliases[f.lower()] for f in families if f.lower() in aliases}
+
+
 def get_task(name: str) -> Task:
     """Resolve a task by name, abbreviation or family alias, case-insensitively."""
     tasks, aliases, _ = _registry()
     key = aliases.get(str(name).strip().lower())
     if key is None:
-        names = ", ".join(f"{t.name} ({'/'.join(t.aliases)})" if t.aliases else t.name for t in tasks.values())
+        names = describe_tasks()
         families = sorted({t.family for t in tasks.values()})
         raise UserError(f"unknown env {name!r}; valid names: {names}; family aliases: {', '.join(families)}")
     return tasks[key]
