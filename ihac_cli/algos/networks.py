@@ -38,7 +38,8 @@ class ActorCritic(nn.Module):
         self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(),
                                     _layer(hidden, n_actions if critic == "q" else 1, 1.0))
 
-    def encoded_shape(self, obs_shape: tuple[int, ...]) -> tuple[int, ...]:
+    def encoded_shape(self) -> tuple[int, ...]:
+        """The shape of one observation's encoding (what the rollout buffer stores)."""
         return tuple(self.enc.encoded_shape)
 
     def encode(self, obs: torch.Tensor) -> torch.Tensor:

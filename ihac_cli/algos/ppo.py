@@ -96,7 +96,7 @@ class PPO:
         # Every env ends an episode at least every max_episode_steps steps, so this many
         # steps always suffice to see trajectories_per_iteration episodes end.
         capacity = cfg.steps_per_iteration or math.ceil(cfg.trajectories_per_iteration / cfg.num_envs) * max_episode_steps
-        self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(obs_shape), n_actions,
+        self.buffer = RolloutBuffer(capacity, cfg.num_envs, self.net.encoded_shape(), n_actions,
                                     with_next=cfg.switches.il != "off")
 
     # --- acting ---------------------------------------------------------------------

@@ -20,7 +20,7 @@ import numpy as np
 from ..envs import Task
 from ..llm.gateway import Gateway
 
-NOISE_KINDS = ("uniform", "systematic")
+NOISE_KINDS = ("uniform", "systematic")  # TrainConfig.teacher_noise_kind (noisy() implements both)
 RECENT_STATES = 4096  # observations whose π_LLM the teacher keeps
 
 
@@ -55,10 +55,6 @@ class Teacher:
         # has 10) the share flipped among those a run meets is lumpy and can differ much from
         # ε; result.json reports it.
         self.noise_met: dict[str, bool] | None = {} if noise and noise_kind == "systematic" else None
-
-    def option_probs(self, obs: np.ndarray) -> tuple[list, np.ndarray]:
-        offered, _, probs = self._options_text_probs(obs)
-        return offered, probs
 
     def _options_text_probs(self, obs: np.ndarray) -> tuple[list, str, np.ndarray]:
         offered = self.task.options(obs)
