@@ -2,19 +2,22 @@
 
 Every episode, the teacher (π_LLM: its option through the ActionNet) acts for the first h
 steps and the student for the rest; only the student's steps train its policy (PPO), the
-critic learns from every step. h starts at the teacher's typical episode length (the mean
-length of the episodes of the first iteration, which the teacher plays alone) and steps down
-by a tenth of that per curriculum stage, whenever the success of the episodes the two play
-together over the stage's last ``WINDOW`` iterations holds at the best such success so far
-(within ``TOLERANCE``): JSRL's criterion, on the combined policy whose horizon is being
-shortened. At h = 0 it is plain PPO. The teacher is asked only for the steps it acts, so the
+critic learns from every step. h starts at the guide's horizon, JSRL's H: the longest
+episode of the first iteration, which the teacher plays alone, so that at stage 0 the teacher
+plays every episode to its end and the stage's success is the teacher's. It steps down by a
+tenth of that per curriculum stage, whenever the success of the episodes the two play together
+over the stage's last ``WINDOW`` iterations holds at the best such success so far (within
+``TOLERANCE``): JSRL's criterion, on the combined policy whose horizon is being shortened.
+(With h0 = the teacher's mean episode length instead, stage 0 left the student to finish half
+the episodes, so the reference success was the student's own, about 0.3 on KeyInBox, and the
+curriculum ran h down to 0 by iteration 1,055 with the student never succeeding alone:
+docs/results.md.) At h = 0 it is plain PPO. The teacher is asked only for the steps it acts, so the
 ledger bills exactly those. The prompt is IHAC's, so that beside IHAC only the use of the
 teacher differs.
 """
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -50,9 +53,8 @@ class JSRL(Method):
         memory["h"] = h
         stats = algo.collect(envs, state, teacher, teacher_acts=lambda s: s.ep_length < h)
         summary = stats.summary()
-        if "h0" not in memory:  # the teacher played every step: its typical episode length
-            lengths = stats.lengths or [algo.buffer.size]
-            memory.update(h0=max(1, math.ceil(float(np.mean(lengths)))), stage=0, best=None, recent=[])
+        if "h0" not in memory:  # the teacher played every step: its horizon
+            memory.update(h0=max(stats.lengths or [algo.buffer.size]), stage=0, best=None, recent=[])
         elif h > 0 and summary["episodes"]:
             self._advance(memory, summary["success_rate"])
         return stats
