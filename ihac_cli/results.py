@@ -12,6 +12,8 @@ functions).
   (``switch_<key>``, ``switch_<window>_<metric>``).
 - ``load_evals(path)``: one row per evaluation (the curves): run identity columns plus
   every eval.csv column as a number.
+- ``collect(path)``: the records these are made from, one ``Run`` per finished run (and the
+  runs in progress or left out, with why), as ``ihac report`` reads them.
 
     >>> from ihac_cli.results import load_runs, load_evals
     >>> runs = load_runs("results/table1-oracle")
@@ -24,10 +26,17 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from . import rundir
+from .config import with_added_fields
+from .envs.base import ReportTable
+from .errors import UserError
+from .methods import label_of
 
 #: Config fields that do not make two runs different experiments; a group spans its seeds.
 NOT_A_SETTING = frozenset({"seed", "llm_cache", "torch_threads", "checkpoint_every", "llm_timeout",
@@ -187,6 +196,135 @@ def _switch_columns(switch: dict[str, Any]) -> dict[str, float]:
     return out
 
 
+@dataclass
+class Run:
+    path: Path
+    config: dict[str, Any]
+    result: dict[str, Any]
+    evals: list[dict[str, str]]
+    metrics: list[dict[str, str]]
+    table: ReportTable
+    sweep: dict[str, Any] | None = None
+
+    @property
+    def teacher(self) -> str:
+        """oracle, local:<model>, openai:<model>, or - for runs without a teacher."""
+        return self.result.get("teacher") or "-"
+
+    @property
+    def key(self) -> tuple[str, str, str]:
+        return self.config["env"], self.config["method"], self.teacher
+
+    @property
+    def label(self) -> str:
+        name = label_of(self.config["method"])
+        return name if self.teacher == "-" else f"{name} ({self.teacher.split(':')[0]})"
+
+
+@dataclass
+class Collection:
+    finished: list[Run] = field(default_factory=list)
+    in_progress: list[Path] = field(default_factory=list)
+    skipped: list[tuple[Path, str]] = field(default_factory=list)
+    #: Things worth knowing that do not keep a run out (e.g. runs of several ihac versions).
+    notes: list[str] = field(default_factory=list)
+    #: Lines the Markdown tables end with: the runs left out and why (``build`` sets them).
+    footer: list[str] = field(default_factory=list)
+
+
+def _schema_mismatch(config: dict[str, Any]) -> str:
+    """Why a run's config cannot be grouped with this version's runs ('' when it can)."""
+    from dataclasses import fields
+
+    from .config import TrainConfig
+
+    known = {f.name for f in fields(TrainConfig)}
+    config = with_added_fields(config)
+    missing, unknown = sorted(known - set(config)), sorted(set(config) - known)
+    if not (missing or unknown):
+        return ""
+    parts = ([f"lacks {', '.join(missing[:4])}{' ...' if len(missing) > 4 else ''}"] if missing else []) + \
+        ([f"has unknown {', '.join(unknown[:4])}{' ...' if len(unknown) > 4 else ''}"] if unknown else [])
+    return "; ".join(parts)
+
+
+def collect(runs_dir: Path, env: str | None = None, method: str | None = None, sweep: str | None = None) -> Collection:
+    from .envs import get_task, report_table
+
+    out = Collection()
+    versions: dict[str, list[Path]] = {}
+    cpus: dict[str, int] = {}  # CPU kind -> finished runs ("unknown": recorded before ihac kept it)
+    for config_path in sorted(Path(runs_dir).rglob(rundir.CONFIG)):
+        path = config_path.parent
+        sweep_json = path.parent / "sweep.json"
+        sweep_info = None
+        if sweep_json.exists():
+            try:
+                sweep_info = {**json.loads(sweep_json.read_text()), "dir": path.parent.name}
+            except (ValueError, TypeError):  # not JSON, not UTF-8, not an object
+                out.skipped.append((path, "its sweep.json is corrupt"))
+                continue
+        if sweep and (sweep_info is None or sweep not in (sweep_info["dir"], str(path.parent))):
+            continue
+        try:
+            meta = json.loads(config_path.read_text())
+            config = with_added_fields(meta["config"])
+        except (ValueError, KeyError, TypeError, AttributeError):  # not JSON, not UTF-8, not a config
+            out.skipped.append((path, "config.json is corrupt"))
+            continue
+        written_by = (meta.get("versions") or {}).get("ihac-cli", "an unknown version")
+        if {"env", "method", "seed"} - set(config):
+            out.skipped.append((path, f"config.json is from another version of ihac ({written_by}; no env/method/seed)"))
+            continue
+        if (env and config["env"].lower() != env.lower()) or (method and config["method"] != method.lower()):
+            continue
+        mismatch = _schema_mismatch(config)
+        if mismatch:
+            out.skipped.append((path, f"config.json was written by ihac-cli {written_by} with another config schema "
+                                      f"({mismatch}); report it with that version or rerun it"))
+            continue
+        try:
+            table = report_table(get_task(config["env"]).family)
+        except UserError:
+            out.skipped.append((path, f"its env {config['env']!r} is unknown to this version of ihac"))
+            continue
+        if not (path / rundir.RESULT).exists():
+            out.in_progress.append(path)
+            continue
+        try:
+            result = json.loads((path / rundir.RESULT).read_text())
+            evals = rundir.read_csv(path / rundir.EVAL)
+            metrics = rundir.read_csv(path / rundir.METRICS)
+            if not evals:
+                raise ValueError("eval.csv has no rows")
+            for row in evals:  # a truncated file ends in a short row: its missing fields read as None
+                if any(row.get(k) in (None, "") for k in ("iteration", "env_steps", "success_rate")):
+                    raise ValueError(f"eval.csv row {row.get('iteration')!r} is incomplete")
+                float(row["success_rate"]), float(row["env_steps"])
+            if not isinstance(result, dict):
+                raise ValueError("result.json is not an object")
+        except (ValueError, KeyError, TypeError) as exc:
+            out.skipped.append((path, f"unreadable results ({exc.__class__.__name__}: {exc})"))
+            continue
+        problem = record_problem(meta["config"], result, evals)
+        if problem:  # a NaN would drop out of a mean (and inf pass 0.9) while the row counts the seed
+            out.skipped.append((path, problem))
+            continue
+        out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))
+        versions.setdefault(written_by, []).append(path)
+        kind = rundir.cpu_kind(meta.get("host"))
+        cpus[kind] = cpus.get(kind, 0) + 1
+    if len(versions) > 1:
+        out.notes.append("finished runs were written by several ihac-cli versions ("
+                         + ", ".join(f"{v}: {len(p)} runs" for v, p in sorted(versions.items()))
+                         + "); they share one config schema, so they are grouped together")
+    if len(cpus) > 1:  # another CPU may run other kernels (AVX2 vs AVX512): the same seed can differ in the last bits
+        out.notes.append("finished runs come from several CPU kinds ("
+                         + ", ".join(f"{k}: {n} runs" for k, n in sorted(cpus.items(), key=lambda kv: (kv[0] == "unknown", kv[0])))
+                         + "); a seed rerun on another kind may not reproduce bit for bit")
+    return out
+
+
 def runs_frame(runs: list[Any]) -> pd.DataFrame:
     return pd.DataFrame([run_row(r) for r in runs])
 
@@ -200,14 +338,10 @@ def load_runs(path: str | Path, env: str | None = None, method: str | None = Non
               sweep: str | None = None) -> pd.DataFrame:
     """One row per finished run under ``path`` (runs in progress and unreadable ones are left
     out, as ``ihac report`` leaves them out)."""
-    from .report import collect
-
     return runs_frame(collect(Path(path), env, method, sweep).finished)
 
 
 def load_evals(path: str | Path, env: str | None = None, method: str | None = None,
                sweep: str | None = None) -> pd.DataFrame:
     """One row per evaluation of every finished run under ``path``."""
-    from .report import collect
-
     return evals_frame(collect(Path(path), env, method, sweep).finished)
