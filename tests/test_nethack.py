@@ -240,3 +240,18 @@ def test_lavacross_honours_its_step_limit():
     obs, _ = env.reset(seed=0)
     ends = [env.step(LC.action_names.index("west"))[2:4] for _ in range(3)]
     assert ends[-1] == (False, True) and ends[0] == (False, False)
+
+
+def test_the_no_step_penalty_reward_drops_minihacks_penalty_and_survives_a_checkpoint():
+    import pickle
+
+    from ihac_cli.envs import get_task
+
+    totals = {}
+    for reward in ("task", "no-step-penalty"):
+        env = get_task("LavaCross").configured(reward).make_env()
+        env.reset(seed=5)
+        totals[reward] = sum(env.step(0)[1] for _ in range(5))  # north into the wall: time does not advance
+        clone = pickle.loads(pickle.dumps(env.unwrapped))
+        assert clone.step(0)[1] == env.step(0)[1]
+    assert totals["task"] < 0 and totals["no-step-penalty"] == 0.0

@@ -33,6 +33,7 @@ for _name, _aliases, _max_steps, _desc in _SPECS:
     if _id not in gym.registry:
         gym.register(_id, entry_point="ihac_cli.envs.nethack.game:NetHackEnv", disable_env_checker=True,
                      kwargs={"task": _name, "max_steps": _max_steps})
+    from .game import REWARDS as _REWARDS
     from .game import action_names as _action_names
 
     _names = _action_names(_name)
@@ -41,6 +42,6 @@ for _name, _aliases, _max_steps, _desc in _SPECS:
         name=_name, family=FAMILY, env_id=_id, make_env=gym_factory(_id), trans=_trans, options=_options,
         action_net=_action_net, expert=_expert, text_options=_text_options, action_names=_names,
         max_steps=_max_steps, aliases=_aliases, description=_desc, preset_overrides=PRESET,
-        encoders=("nethack-glyphs",),
+        encoders=("nethack-glyphs",), rewards=_REWARDS,
     ))
 

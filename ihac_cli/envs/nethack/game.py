@@ -43,12 +43,22 @@ def action_names(task: str) -> tuple[str, ...]:
     return TASK_ACTIONS[task]
 
 
-def _make_minihack(task: str, max_steps: int):
+#: The rewards a NetHack run can train on: MiniHack's own ("task": +1 on success, and
+#: -0.01 for every step in which game time does not advance: bumping into a wall, a prompt),
+#: or the same without that step penalty ("no-step-penalty"), which takes away the incentive
+#: to end a failing episode early (a quick death in LavaCross's lava scores 0, above flailing).
+REWARDS = ("task", "no-step-penalty")
+
+
+def _make_minihack(task: str, max_steps: int, reward: str = "task"):
     with warnings.catch_warnings():  # minihack 1.0.2 imports the deprecated pkg_resources
         warnings.simplefilter("ignore", UserWarning)
         import minihack  # noqa: F401  (registers MiniHack's ids)
     from nle import nethack
 
+    if reward not in REWARDS:
+        raise ValueError(f"reward must be one of {REWARDS}, got {reward!r}")
+    penalty = {"penalty_step": 0.0} if reward == "no-step-penalty" else {}
     # fix_moon_phase: otherwise NetHack reads the real clock (full moon: +1 Luck and a message;
     # Friday 13th, night), and one seed would give different games on different days.
     if task == "LavaCross":
@@ -59,24 +69,24 @@ def _make_minihack(task: str, max_steps: int):
         # always item f here (the Caveman's sixth item).
         actions = (*nethack.CompassDirection, nethack.Command.QUAFF, nethack.Command.FIRE)
         return MiniHackLCLevitatePotionInv(observation_keys=OBS_KEYS, actions=actions, max_episode_steps=max_steps,
-                                           fix_moon_phase=True)
+                                           fix_moon_phase=True, **penalty)
     if task == "Monster":
         from minihack.envs.room import MiniHackRoom
 
         # §4.3: a 10x10 room, two monsters chasing the agent, stairs to reach; the paper's
         # example prompt shows a Rogue. Moving into a monster attacks it.
         return MiniHackRoom(size=10, n_monster=2, random=True, observation_keys=OBS_KEYS,
-                            character="rog-hum-cha-mal", max_episode_steps=max_steps, fix_moon_phase=True)
+                            character="rog-hum-cha-mal", max_episode_steps=max_steps, fix_moon_phase=True, **penalty)
     raise ValueError(f"unknown NetHack task {task!r}")
 
 
 class NetHackEnv(gym.Env):
     metadata = {"render_modes": []}
 
-    def __init__(self, task: str = "LavaCross", max_steps: int = 400):
-        self._init = {"task": task, "max_steps": max_steps}
+    def __init__(self, task: str = "LavaCross", max_steps: int = 400, reward: str = "task"):
+        self._init = {"task": task, "max_steps": max_steps, **({"reward": reward} if reward != "task" else {})}
         self.task, self.max_steps = task, max_steps
-        self._nle = _make_minihack(task, max_steps)
+        self._nle = _make_minihack(task, max_steps, reward)
         self.action_names = tuple(ACTION_NAMES.get(a.name, a.name.lower()) for a in self._nle.actions)
         assert self.action_names == action_names(task), self.action_names
         self.action_space = spaces.Discrete(len(self._nle.actions))
