@@ -199,7 +199,7 @@ def test_shipped_grids_resolve_by_name(tmp_path):
         family = runner.invoke(app, ["sweep", "--grid", name, "--runs-dir", str(tmp_path), "--dry-run"])
         assert family.exit_code == 0 and runs in family.output, family.output
     missing = runner.invoke(app, ["sweep", "--grid", "table9"])
-    assert missing.exit_code == 2 and "shipped grids: crafter, crafter-1m, jsrl, nethack, switch, table1, table1-500, table1-500-ppo, table1-embedded, teacher-quality" in missing.output
+    assert missing.exit_code == 2 and "shipped grids: crafter, crafter-1m, jsrl, lavacross, nethack, switch, table1, table1-500, table1-500-ppo, table1-embedded, teacher-quality" in missing.output
     assert not list(tmp_path.iterdir())
 
 
