@@ -373,6 +373,8 @@ def report(
     smooth: Annotated[int, typer.Option(min=1, envvar="IHAC_REPORT_SMOOTH",
                                         help="Curves: moving average over this many evaluations (1 = raw).")] = 1,
     formats: Annotated[str, typer.Option("--format", help="Table files to write, comma-separated: csv, md, json.")] = "csv,md",
+    steps_axis: Annotated[str, typer.Option("--steps-axis", help="Curves' env-steps row: cut (at the longest run of the "
+                                            "methods that ask a teacher), log or full.")] = "cut",
 ) -> None:
     """The paper's tables (CSV + Markdown) and curves (PNG) from finished runs, beside the paper's figures."""
     from . import report as rep
@@ -387,8 +389,11 @@ def report(
     bad = sorted(set(chosen) - {"csv", "md", "json"})
     if bad or not chosen:
         raise UserError(f"--format takes csv, md and/or json (comma-separated), got {formats!r}")
+    if steps_axis not in rep.STEPS_AXES:
+        raise UserError(f"--steps-axis takes {', '.join(rep.STEPS_AXES)}, got {steps_axis!r}")
     to_stdout = str(out_dir) == "-"
-    built = rep.build(runs, None if to_stdout else out_dir, env, method, sweep, smooth=smooth, formats=chosen)
+    built = rep.build(runs, None if to_stdout else out_dir, env, method, sweep, smooth=smooth, formats=chosen,
+                      steps_axis=steps_axis)
     found = built["found"]
     for path, why in found.skipped:
         err.print(f"skipped {path}: {why}", markup=False, soft_wrap=True)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import io
 import json
 from importlib import resources
@@ -499,12 +500,24 @@ def plot_teacher_quality(frame: pd.DataFrame, out_dir: Path) -> list[Path]:
     return written
 
 
-def _save_figure(fig: Any, axes: Any, path: Path) -> Path:
-    """Legend, layout, PNG written atomically, figure closed."""
+def _save_figure(fig: Any, axes: Any, path: Path, caption: str = "", legend_on_top: bool = False) -> Path:
+    """Legend (in the first panel, or ``legend_on_top`` of the figure in one row: for narrow
+    panels), ``caption`` (what the lines and bands are) under the figure, layout, PNG written
+    atomically, figure closed."""
     import matplotlib.pyplot as plt
 
-    axes[0, 0].legend(fontsize="small")
-    fig.tight_layout()
+    top = 1.0
+    if legend_on_top:
+        handles, labels = axes[0, 0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="upper center", ncol=max(1, len(labels)), fontsize="small", frameon=False)
+        top = 0.95
+    else:
+        axes[0, 0].legend(fontsize="small")
+    if caption:
+        fig.text(0.5, 0.005, caption, ha="center", va="bottom", fontsize="small")
+        fig.tight_layout(rect=(0, 0.025, 1, top))
+    else:
+        fig.tight_layout(**({"rect": (0, 0, 1, top)} if legend_on_top else {}))
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=80)
     plt.close(fig)
@@ -546,11 +559,73 @@ def moving_average(y: np.ndarray, window: int) -> np.ndarray:
     return (c[..., idx] - c[..., lo]) / (idx - lo)
 
 
-def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", smooth: int = 1) -> list[Path]:
+#: The curves' panels after the success rate(s): (eval.csv field, title).
+_OTHER_PANELS = (("avg_return", "return"), ("avg_steps", "episode length"))
+#: How the curves' env-steps row spans its axis: ``cut`` at the longest run of the methods
+#: that ask a teacher, where a method without one (PPO) runs on far beyond it and would squeeze
+#: them into the left of the axis; ``log``: a log axis; ``full``: every run's whole length.
+STEPS_AXES = ("cut", "log", "full")
+#: What a curves figure's lines and bands are (its caption).
+BAND_CAPTION = "line: mean over seeds; band: mean ± std over seeds, success rates clipped to [0, 1]"
+
+
+def _rate_panels(runs: list[Run]) -> list[tuple[str, str]]:
+    """A task's success panels: the success rate, or, where the family's table shows per-goal
+    rates (columns in percent other than the success rate that every run's eval.csv holds:
+    Crafter's achievements), one panel per goal instead (the task's last goal alone is flat at
+    0 for long)."""
+    goals = [c.eval_field for c in runs[0].table.columns if c.scale == 100 and c.eval_field != "success_rate"]
+    goals = [g for g in dict.fromkeys(goals) if all(g in r.evals[0] for r in runs)]
+    return [(g, f"{g} success") for g in goals] or [("success_rate", "success rate")]
+
+
+def _asks_teacher(run: Run) -> bool:
+    from .methods import switches_of
+
+    sw = switches_of(run.config)
+    return sw is not None and sw.llm
+
+
+def _millions(value: float, _pos: Any = None) -> str:
+    """An env-steps tick as 0.1M, 1.5M, 12M (raw counts ran into each other)."""
+    return "0" if value == 0 else f"{value / 1e6:.3g}M"
+
+
+def _steps_row(axes: Any, ends: dict[str, tuple[bool, float]], steps_axis: str) -> None:
+    """The env-steps row's axes: ``steps_axis`` (``STEPS_AXES``), 0.1M-style ticks and an axis
+    label that says where the axis is cut. ``ends``: per label, whether its method asks a
+    teacher and the env steps its curve ends at."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    guided = [end for asks, end in ends.values() if asks]
+    cut = max(guided) if guided else None
+    longer = {label: end for label, (asks, end) in ends.items() if not asks and cut and end > 1.05 * cut}
+    label = "env steps"
+    if steps_axis == "log":
+        label += " (log scale)"
+    elif steps_axis == "cut" and longer:
+        label += f", cut at {_millions(cut)} (" + ", ".join(f"{k}: {_millions(v)}" for k, v in longer.items()) + ")"
+    for ax in axes:
+        if steps_axis == "log":
+            ax.set_xscale("log")
+        else:
+            ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
+            if steps_axis == "cut" and longer:
+                ax.set_xlim(-0.02 * cut, 1.02 * cut)
+        ax.xaxis.set_major_formatter(FuncFormatter(_millions))
+        ax.set_xlabel(label)
+
+
+def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", smooth: int = 1,
+                steps_axis: str = "cut", color_of=lambda label: None) -> list[Path]:
     """Success, return and episode length of the evaluations vs iteration and vs env steps,
-    one figure per task, one line per label (mean, band = ± std over seeds), a dashed line at
-    IHAC's IL -> RL switch. ``smooth`` > 1 draws each seed's trailing moving average over that
-    many evaluations, with the raw mean faint behind it. Files: ``<name>-<task>.png``, or
+    one figure per task, one line per label (mean over seeds; band: ± std over seeds, clipped
+    to [0, 1] for success rates), a dashed line at IHAC's IL -> RL switch. Where the family
+    records per-goal success (Crafter's achievements) a panel per goal takes the success
+    panel's place. The env-steps row follows ``steps_axis`` (``STEPS_AXES``: cut at the
+    teacher-guided methods' longest run by default). ``smooth`` > 1 draws each seed's trailing
+    moving average over that many evaluations, with the raw mean faint behind it. ``color_of``:
+    a label's colour (None: the next of the cycle). Files: ``<name>-<task>.png``, or
     ``<name>.png`` when the name already holds the task."""
     import matplotlib
 
@@ -559,28 +634,109 @@ def plot_curves(runs: list[Run], out_dir: Path, label_of, name: str = "curves", 
 
     written = []
     for task, task_runs in _group(runs, lambda r: r.config["env"]).items():
-        fig, axes = plt.subplots(2, 3, figsize=(15, 8))
+        rates = _rate_panels(task_runs)
+        panels = [*rates, *_OTHER_PANELS]
+        goals = rates[0][0] != "success_rate"
+        fig, axes = plt.subplots(2, len(panels), figsize=(3.6 * len(panels) if goals else 15, 8), squeeze=False)
+        ends: dict[str, tuple[bool, float]] = {}
         for label, group in _group(task_runs, label_of).items():
+            n = min(len(r.evals) for r in group)
             for row, x_name in enumerate(("iteration", "env_steps")):
-                for col, (metric, title) in enumerate((("success_rate", "success rate"), ("avg_return", "return"),
-                                                       ("avg_steps", "episode length"))):
-                    n = min(len(r.evals) for r in group)
-                    x = np.array([float(group[0].evals[i][x_name]) for i in range(n)]) if x_name == "iteration" else \
-                        np.mean([[float(r.evals[i][x_name]) for i in range(n)] for r in group], axis=0)
+                x = np.array([float(group[0].evals[i][x_name]) for i in range(n)]) if x_name == "iteration" else \
+                    np.mean([[float(r.evals[i][x_name]) for i in range(n)] for r in group], axis=0)
+                for col, (metric, title) in enumerate(panels):
                     raw = np.array([[float(r.evals[i][metric]) for i in range(n)] for r in group])
                     y = moving_average(raw, smooth)
+                    mean, sd = y.mean(0), y.std(0)
+                    lo, hi = mean - sd, mean + sd
+                    if col < len(rates):  # a rate: mean ± std would run past 1 (and below 0)
+                        lo, hi = np.clip(lo, 0.0, 1.0), np.clip(hi, 0.0, 1.0)
                     ax = axes[row, col]
-                    line, = ax.plot(x, y.mean(0), label=f"{label} (n={len(group)})")
+                    line, = ax.plot(x, mean, label=f"{label} (n={len(group)})", color=color_of(label))
                     if smooth > 1:
                         ax.plot(x, raw.mean(0), color=line.get_color(), alpha=0.25, linewidth=0.7)
-                    ax.fill_between(x, y.mean(0) - y.std(0), y.mean(0) + y.std(0), alpha=0.2, color=line.get_color())
+                    ax.fill_between(x, lo, hi, alpha=0.2, color=line.get_color())
                     switch = group[0].result.get("phase_switch_iteration")
                     if switch and x_name == "iteration":
                         ax.axvline(switch, linestyle="--", color=line.get_color(), linewidth=1)
-                    ax.set_title(f"{task}: {title}" + (f" (moving average of {smooth})" if smooth > 1 else ""))
+                    ax.set_title((title if goals and col < len(rates) else f"{task}: {title}")
+                                 + (f" (moving average of {smooth})" if smooth > 1 else ""),
+                                 **({"fontsize": "medium"} if goals else {}))
                     ax.set_xlabel(x_name.replace("_", " "))
-        written.append(_save_figure(fig, axes, out_dir / (f"{name}.png" if task in name else f"{name}-{task}.png")))
+                    if col < len(rates):
+                        ax.set_ylim(-0.03, 1.03)
+                if x_name == "env_steps":
+                    ends[label] = (_asks_teacher(group[0]), float(x[-1]))
+        _steps_row(axes[1], ends, steps_axis)
+        caption = (f"{task}: success of each achievement; " if goals else "") + BAND_CAPTION
+        written.append(_save_figure(fig, axes, out_dir / (f"{name}.png" if task in name else f"{name}-{task}.png"),
+                                    caption=caption, legend_on_top=goals))
     return written
+
+
+#: The ``Method`` hooks that shape a run's training (docs/architecture.md's table; ``defaults``
+#: aside, which a run's config records).
+TRAINING_HOOKS = ("switches_for", "llm_mode", "il_iterations", "phase", "sampling_lambda", "distill_coef",
+                  "asks_teacher", "collect", "update", "after_evaluation")
+
+
+def _behaves_alike(a: Any, b: Any) -> bool:
+    """Whether two registered methods train alike but for their config defaults: the same
+    switches, metric columns and training hooks (IHAC and IHAC+)."""
+    return a.switches == b.switches and a.metric_columns == b.metric_columns and \
+        all(getattr(type(a), h) is getattr(type(b), h) for h in TRAINING_HOOKS)
+
+
+@functools.lru_cache(maxsize=1024)
+def _registered_as(setting: str) -> str:
+    """The method a run of this setting is: its own, or another registered method that differs
+    from it in defaults alone and whose default setting this is (runs of IHAC with IHAC+'s
+    anchor KL, made before ``ihac+`` existed, are IHAC+ runs bit for bit: docs/results.md)."""
+    from .methods import method_names, registry
+
+    config = json.loads(setting)
+    own = config.get("method")
+    if config.get("variant") or own not in registry() or _is_default(config, _defaults(config)):
+        return own
+    for name in method_names():
+        other = {**config, "method": name}
+        if name != own and _behaves_alike(registry()[own], registry()[name]) and _is_default(other, _defaults(other)):
+            return name
+    return own
+
+
+def as_registered(frame: pd.DataFrame) -> pd.DataFrame:
+    """The runs as the curves and the verdicts count them: a run in another method's default
+    setting that differs from its own method in defaults alone (``_registered_as``) counts as
+    that method, with its label and setting; a seed of a setting counts once."""
+    if frame.empty:
+        return frame
+    methods = [_registered_as(s) for s in frame["setting"]]
+    moved = [m != own for m, own in zip(methods, frame["method"])]
+    if not any(moved):
+        return frame
+    from .results import setting_of
+
+    frame = frame.copy()
+    for i, (index, method) in enumerate(zip(frame.index, methods)):
+        if moved[i]:
+            teacher = frame.at[index, "teacher"]
+            frame.at[index, "method"] = method
+            frame.at[index, "label"] = label_of(method) if teacher == "-" else f"{label_of(method)} ({teacher.split(':')[0]})"
+            frame.at[index, "setting"] = setting_of({**json.loads(frame.at[index, "setting"]), "method": method})
+    return distinct_runs(frame)[0]
+
+
+def _method_colors(methods: dict[str, str]):
+    """Figure 9's colours (``methods``: curve label -> method): one per registered method, the
+    same in every task's figure (a method missing from one task shifts no other's), where no
+    two curves are of one method (else matplotlib's cycle)."""
+    from .methods import method_names
+
+    names = method_names()
+    if len(set(methods.values())) < len(methods) or not set(methods.values()) <= set(names):
+        return lambda label: None
+    return lambda label: f"C{names.index(methods[label]) % 10}"
 
 
 def _curve_labels(frame: pd.DataFrame) -> tuple[dict[str, str], set[str]]:
@@ -602,9 +758,11 @@ def _curve_labels(frame: pd.DataFrame) -> tuple[dict[str, str], set[str]]:
 
 
 def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: str | None = None,
-          sweep: str | None = None, smooth: int = 1, formats: tuple[str, ...] | list[str] = ("csv", "md")) -> dict[str, Any]:
+          sweep: str | None = None, smooth: int = 1, formats: tuple[str, ...] | list[str] = ("csv", "md"),
+          steps_axis: str = "cut") -> dict[str, Any]:
     """Collect the runs, build every table; write tables and figures into ``out_dir`` (None:
-    build the tables only, for ``--out -``)."""
+    build the tables only, for ``--out -``). ``steps_axis``: the curves' env-steps axis
+    (``STEPS_AXES``)."""
     found = collect(runs_dir, env, method, sweep)
     frame = runs_frame(found.finished)
     # Studies of their own (ablation, sensitivity, teacher quality) keep all their runs; the
@@ -648,11 +806,24 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     if plain:
         # Figure 9: one line per method x teacher at its default (or only) setting; where a
         # method also ran in other settings, all of them in a figure of their own.
-        labels, default = _curve_labels(runs_frame(plain))
+        # Runs in another method's default setting are that method's (IHAC+ recorded as IHAC).
+        counted = as_registered(runs_frame(plain))
+        labels, default = _curve_labels(counted)
+        plain = [r for r in plain if str(r.path) in labels]
         main = [r for r in plain if str(r.path) in default]
-        figures += plot_curves(main, out_dir, lambda r: labels[str(r.path)].replace(" [default]", ""), smooth=smooth)
+        method = dict(zip(counted["path"], counted["method"]))
+
+        def main_label(r: Run) -> str:
+            return labels[str(r.path)].replace(" [default]", "")
+
+        # One colour per method in every task's figure (the label -> method map is per task).
+        for task in sorted({r.config["env"] for r in main}):
+            mine = [r for r in main if r.config["env"] == task]
+            figures += plot_curves(mine, out_dir, main_label, smooth=smooth, steps_axis=steps_axis,
+                                   color_of=_method_colors({main_label(r): method[str(r.path)] for r in mine}))
         if len(main) < len(plain):
-            figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], name="curves-settings", smooth=smooth)
+            figures += plot_curves(plain, out_dir, lambda r: labels[str(r.path)], name="curves-settings", smooth=smooth,
+                                   steps_axis=steps_axis)
 
     def swept(r: Run) -> str:
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
@@ -660,5 +831,5 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     figures += plot_teacher_quality(frame, out_dir)
     for kind, run_label in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
-            figures += plot_curves(sweep_runs, out_dir, run_label, name=sweep_dir, smooth=smooth)
+            figures += plot_curves(sweep_runs, out_dir, run_label, name=sweep_dir, smooth=smooth, steps_axis=steps_axis)
     return {"found": found, "tables": tables, "figures": figures, "frame": frame}
