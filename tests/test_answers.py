@@ -20,7 +20,7 @@ TINY = ["--env", "SDK", "--method", "ihac", "--seed", "1", "--iterations", "3", 
         "--set", "final_eval_episodes=2", "--set", "pretrain_fraction=0.67"]
 #: Who answered differs between the runs (sent vs from the set); what they answered must not.
 LEDGER_SOURCE = {"llm_requests", "llm_cache_hits", "llm_billed_tokens", "llm_prompt_tokens",
-                 "llm_completion_tokens", *TIMING_COLUMNS}
+                 "llm_completion_tokens", "llm_sent_calls", *TIMING_COLUMNS}
 
 
 def _rows(run):

@@ -33,6 +33,27 @@ MODES = ("score", "sample", "choice")
 #: How a query was answered: sent to a backend, a hit (the prompt cache or an answer set), or
 #: missed by an answer set and made up by its miss policy (``uniform``: no model answered).
 SENT, HIT, MISSED = "sent", "hit", "missed"
+#: The ledger's call pattern of each mode (``ledger.PATTERNS``).
+PATTERN = {"score": "score", "sample": "sample", "choice": "generate"}
+
+
+@dataclass(frozen=True)
+class Bill:
+    """What one answer costs in the ledger: its usage, how it was answered (``SENT``, ``HIT``,
+    ``MISSED``), the server calls it stands for and the scored continuations' tokens."""
+
+    usage: Usage
+    how: str
+    calls: int = 0
+    scored_tokens: int = 0
+
+
+def _shape(kind: str, value: Any) -> tuple[int, int]:
+    """(server calls, scored continuation tokens) of an answer: a score answer holds one list
+    of token log-probabilities per option (a call each), a generated answer is one call."""
+    if kind == "score":
+        return len(value), sum(len(x) for x in value)
+    return 1, 0
 
 
 @dataclass
@@ -107,7 +128,7 @@ class Gateway:
         self.answer_set = self.backend if hasattr(self.backend, "lookup") else None
         # First-level memo: (task, state text, options) -> (distribution, bills), so a state
         # seen before in the rollout loop costs a dict lookup, not a hash of the prompt.
-        self._memo: dict[tuple, tuple[np.ndarray, list[tuple[Usage, str]]]] = {}
+        self._memo: dict[tuple, tuple[np.ndarray, list[Bill]]] = {}
 
     @property
     def name(self) -> str:
@@ -121,6 +142,7 @@ class Gateway:
         picks the prompt style (``ihac`` by default, or ``baseline``)."""
         if self.backend is None:
             return self._oracle(task, options, obs)
+        self.ledger.query(PATTERN[self.settings.mode])
         style = template or DEFAULT_STYLE
         memo_key = (task.name, style, state_text, tuple(options))
         hit = self._memo.get(memo_key)
@@ -131,11 +153,11 @@ class Gateway:
         prompt = load_template(task.name, style=style)
         prefix, suffix = prompt.prefix, prompt.suffix(state_text, options)
         s = self.settings
-        bills: list[tuple[Usage, str]] = []
+        bills: list[Bill] = []
         about = (task.name, style, state_text)
         if s.mode == "score":
-            scores, usage, how = self._ask("score", prefix, suffix, options, {}, 0, about)
-            bills.append((usage, how))
+            scores, bill = self._ask("score", prefix, suffix, options, {}, 0, about)
+            bills.append(bill)
             values = [(sum(x) / len(x) if s.length_normalise else sum(x)) if x else -math.inf for x in scores]
             dist = _softmax(np.array(values, dtype=np.float64))
         else:
@@ -143,11 +165,11 @@ class Gateway:
             temperature = s.temperature if s.mode == "sample" else 0.0
             counts = np.zeros(len(options))
             params = {"temperature": temperature, "max_tokens": s.max_tokens, "seed": s.seed}
-            for text, usage, how in self._ask_samples(prefix, suffix, options, params, k, about):
-                bills.append((usage, how))
+            for text, bill in self._ask_samples(prefix, suffix, options, params, k, about):
+                bills.append(bill)
                 choice = parse_answer(text, options)
                 if choice is None:
-                    self.ledger.current.parse_failures += how == SENT  # counted once, when the answer came
+                    self.ledger.current.parse_failures += bill.how == SENT  # counted once, when the answer came
                     counts += 1.0 / len(options)
                 else:
                     counts[choice] += 1.0
@@ -160,18 +182,22 @@ class Gateway:
         these arguments (a caller that keeps the answer still makes the query): the same
         entries its own memo hit records, and a query for the oracle."""
         if self.backend is None:
+            self.ledger.query()
             self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # as _oracle does
             return
+        self.ledger.query(PATTERN[self.settings.mode])
         self._bill_hit(self._memo[(task.name, template or DEFAULT_STYLE, state_text, tuple(options))][1])
 
-    def _bill_hit(self, bills: list[tuple[Usage, str]]) -> None:
+    def _bill_hit(self, bills: list[Bill]) -> None:
         """A memoised answer: requested, not sent (a miss stays a miss: no model answered)."""
-        for usage, how in bills:
-            if how == MISSED:
+        pattern = PATTERN[self.settings.mode]
+        for bill in bills:
+            if bill.how == MISSED:
                 self.ledger.miss()
             else:
-                self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens,
-                                   completion_tokens=usage.completion_tokens)
+                self.ledger.record(sent=False, prompt_tokens=bill.usage.prompt_tokens,
+                                   completion_tokens=bill.usage.completion_tokens, pattern=pattern,
+                                   calls=bill.calls, scored_tokens=bill.scored_tokens)
 
     def _keyed(self, backend: Any, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
                index: int) -> tuple[dict, str]:
@@ -187,27 +213,31 @@ class Gateway:
         request, key = self._keyed(backend or self._target(), kind, prefix, suffix, options, params, index)
         return request, key, self.cache.answer(key)
 
-    def _hit(self, cached: dict) -> tuple[Any, Usage, str]:
-        usage = Usage(**cached["usage"])
-        self.ledger.record(sent=False, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens)
-        return cached["value"], usage, HIT
+    def _billed(self, kind: str, value: Any, usage: Usage, how: str, seconds: float = 0.0) -> tuple[Any, Bill]:
+        """Record an answer in the ledger (with the calls it stands for); (answer, its bill)."""
+        calls, scored = _shape(kind, value)
+        self.ledger.record(sent=how == SENT, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
+                           seconds=seconds, pattern=PATTERN[self.settings.mode], calls=calls, scored_tokens=scored)
+        return value, Bill(usage, how, calls, scored)
 
-    def _sent(self, request: dict, key: str, value: Any, usage: Usage, seconds: float,
-              about: tuple[str, ...]) -> tuple[Any, Usage, str]:
-        self.ledger.record(sent=True, prompt_tokens=usage.prompt_tokens, completion_tokens=usage.completion_tokens,
-                           seconds=seconds)
+    def _hit(self, kind: str, cached: dict) -> tuple[Any, Bill]:
+        return self._billed(kind, cached["value"], Usage(**cached["usage"]), HIT)
+
+    def _sent(self, kind: str, request: dict, key: str, value: Any, usage: Usage, seconds: float,
+              about: tuple[str, ...]) -> tuple[Any, Bill]:
+        answer = self._billed(kind, value, usage, SENT, seconds)
         self.cache.set(key, {"value": value, "usage": asdict(usage), "request": request, "task": about[0],
                              "template": about[1], "source": MODEL})
-        return value, usage, SENT
+        return answer
 
     def _from_set(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict, index: int,
-                  about: tuple[str, ...]) -> tuple[Any, Usage, str] | None:
+                  about: tuple[str, ...]) -> tuple[Any, Bill] | None:
         """An answer set's answer (a hit), or its miss policy's: ``uniform`` (a miss, cached
         nowhere), an error, or None where the policy asks another backend."""
         _, key = self._keyed(self.answer_set, kind, prefix, suffix, options, params, index)
         entry = self.answer_set.lookup(key)
         if entry is not None:
-            return self._hit(entry)
+            return self._hit(kind, entry)
         task, style, state = (*about, "", "", "")[:3]
         what = f"this prompt ({task}, {style} prompt, {state!r}" + (f", sample {index})" if kind != "score" else ")")
         self.answer_set.miss(what)  # raises under --llm-on-miss error
@@ -215,7 +245,7 @@ class Gateway:
             return None
         self.ledger.miss()
         value, usage = self.answer_set.uniform(kind, options)
-        return value, usage, MISSED
+        return value, Bill(usage, MISSED)
 
     def _target(self) -> Any:
         """The backend asked when the cache lacks an answer: the model, or an answer set's
@@ -223,9 +253,9 @@ class Gateway:
         return self.answer_set.fallback if self.answer_set is not None else self.backend
 
     def _ask(self, kind: str, prefix: str, suffix: str, options: list[str], params: dict,
-             index: int, about: tuple[str, ...] = ("", "")) -> tuple[Any, Usage, str]:
-        """(answer, usage, how it was answered: ``SENT`` to the backend, a ``HIT`` of the
-        cache or answer set, ``MISSED`` by an answer set and made up by its policy).
+             index: int, about: tuple[str, ...] = ("", "")) -> tuple[Any, Bill]:
+        """(answer, its bill: its usage and how it was answered, ``SENT`` to the backend, a
+        ``HIT`` of the cache or answer set, ``MISSED`` by an answer set and made up by its policy).
         ``about`` (task, prompt style) is stored beside the answer for ``ihac llm export``."""
         if self.answer_set is not None:
             got = self._from_set(kind, prefix, suffix, options, params, index, about)
@@ -234,20 +264,20 @@ class Gateway:
         backend = self._target()
         request, key, cached = self._request(kind, prefix, suffix, options, params, index, backend)
         if cached is not None:
-            return self._hit(cached)
+            return self._hit(kind, cached)
         start = time.perf_counter()
         if kind == "score":
             value, usage = backend.score(prefix, suffix, options)
         else:
             value, usage = backend.generate(prefix, suffix, temperature=params["temperature"],
                                             max_tokens=params["max_tokens"], seed=self._seed(index))
-        return self._sent(request, key, value, usage, time.perf_counter() - start, about)
+        return self._sent(kind, request, key, value, usage, time.perf_counter() - start, about)
 
     def _seed(self, index: int) -> int:
         return self.settings.seed * 1_000_003 + index
 
     def _ask_samples(self, prefix: str, suffix: str, options: list[str], params: dict, k: int,
-                     about: tuple[str, ...]) -> list[tuple[Any, Usage, str]]:
+                     about: tuple[str, ...]) -> list[tuple[Any, Bill]]:
         """``_ask`` for samples 0..k-1. A backend with ``generate_many`` decodes the samples the
         cache lacks side by side (the same answers, seeded per sample; the call's seconds
         split evenly among them); each answer is cached and billed on its own."""
@@ -255,7 +285,7 @@ class Gateway:
         many = getattr(backend, "generate_many", None)
         if many is None or k == 1:
             return [self._ask("generate", prefix, suffix, options, params, i, about) for i in range(k)]
-        out: list[tuple[Any, Usage, str] | None] = [None] * k
+        out: list[tuple[Any, Bill] | None] = [None] * k
         looked = {}
         for i in range(k):
             if self.answer_set is not None:
@@ -273,14 +303,16 @@ class Gateway:
             seconds = (time.perf_counter() - start) / len(missing)
             fresh = dict(zip(missing, answers))
         for i, (request, key, cached) in looked.items():
-            out[i] = self._hit(cached) if cached is not None else self._sent(request, key, *fresh[i], seconds, about)
+            out[i] = (self._hit("generate", cached) if cached is not None
+                      else self._sent("generate", request, key, *fresh[i], seconds, about))
         return out  # type: ignore[return-value]
 
     def _oracle(self, task: Task, options: list[str], obs: np.ndarray | None) -> np.ndarray:
         if obs is None:
             raise ValueError("the oracle backend needs the observation")
         best = task.expert(obs).label
-        self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # a query, but no tokens
+        self.ledger.query()
+        self.ledger.record(sent=True, prompt_tokens=0, completion_tokens=0)  # a query, but no tokens or calls
         dist = np.zeros(len(options))
         dist[options.index(best)] = 1.0
         return dist
