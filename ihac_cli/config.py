@@ -16,6 +16,7 @@ from typing import Any
 from .algos.ppo import MIXTURE_RATIOS
 from .algos.teacher import NOISE_KINDS
 from .envs import get_task
+from .envs.base import OFFERINGS
 from .envs.encoders import ENCODERS
 from .errors import UserError
 from .llm.gateway import BACKENDS as LLM_BACKENDS
@@ -101,6 +102,9 @@ class TrainConfig:
     teacher_smoothing: float = 0.01  # uniform mass mixed into π_LLM so KL terms stay finite
     teacher_noise: float = 0.0  # noise in the teacher's option distribution (the teacher-noise studies) ...
     teacher_noise_kind: str = "uniform"  # ... uniform (mixed in) | systematic (confidently wrong on a share of prompts)
+    # The options the teacher is offered in a state: applicable (those that can act there) | all (the
+    # task's full list: the paper's LLM×HRL on Crafter chooses among all 11; refused where a task has none)
+    options_offered: str = "applicable"
     llm_backend: str = "local"  # teacher: local | openai | oracle | answers:FILE (a teacher answer set)
     llm_allow_insecure: bool = False  # openai: allow an API key over plain HTTP to a host off loopback
     llm_on_miss: str = "error"  # answers:FILE, a prompt the set lacks: error | uniform | ask:local | ask:openai
@@ -185,6 +189,10 @@ class TrainConfig:
         if self.encoder not in ENCODERS or self.encoder not in task.encoders:
             raise UserError(f"encoder {self.encoder!r} does not fit {task.name}'s observations; "
                             f"valid: {', '.join(task.encoders)}")
+        if self.options_offered not in OFFERINGS:
+            raise UserError(f"options_offered must be {' or '.join(OFFERINGS)}, got {self.options_offered!r}")
+        if self.options_offered == "all" and not task.all_labels:
+            raise UserError(task.all_refused or f"options_offered=all is refused on {task.name}: it has no full option list")
         if self.reward and self.reward not in task.rewards:
             raise UserError(f"reward {self.reward!r} is not offered by {task.name}; valid: {', '.join(task.rewards)}")
         if self.steps_per_iteration < 0:
@@ -227,7 +235,7 @@ class TrainConfig:
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
                 "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",
-                "aux_value_coef", "aux_kl_coef", "mixture_ratio", "network")
+                "aux_value_coef", "aux_kl_coef", "mixture_ratio", "network", "options_offered")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:

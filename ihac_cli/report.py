@@ -87,8 +87,9 @@ def _experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str,
 
 #: Fields named in a setting's label wherever they leave their default, even where a key has
 #: one setting: they change what a method is, so its rows must not pass for the default's
-#: (``llm_mode``: how the teacher is asked, e.g. LLM4Teach scored instead of sampled).
-FLAGGED = ("mixture_ratio", "llm_mode")
+#: (``llm_mode``: how the teacher is asked, e.g. LLM4Teach scored instead of sampled;
+#: ``options_offered``: which options it is offered, e.g. LLM×HRL all of Crafter's 11).
+FLAGGED = ("mixture_ratio", "llm_mode", "options_offered")
 
 
 def _flagged(config: dict[str, Any]) -> str:
@@ -101,6 +102,8 @@ def _flagged(config: dict[str, Any]) -> str:
     def effective(field: str, value: Any) -> Any:
         if field == "llm_mode":  # "" is the method's own mode
             return (value or get_method(config["method"]).llm_mode(sw)) if asks else ""
+        if field == "options_offered":  # a method that never asks is offered nothing
+            return value if sw is None or sw.llm else ""
         return value
 
     return ", ".join(f"{f}={config[f]}" for f in FLAGGED

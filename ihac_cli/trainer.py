@@ -63,7 +63,8 @@ def make_teacher(cfg: TrainConfig, task: Task) -> Teacher | None:
         return None
     gateway = Gateway(llm_settings(cfg))
     return Teacher(task, gateway, prompt_task=cfg.switches.prompt, smoothing=cfg.teacher_smoothing,
-                   noise=cfg.teacher_noise, noise_kind=cfg.teacher_noise_kind, seed=cfg.seed)
+                   noise=cfg.teacher_noise, noise_kind=cfg.teacher_noise_kind, seed=cfg.seed,
+                   offering=cfg.options_offered)
 
 @contextmanager
 def _resumable(run_dir: Path) -> Iterator[None]:
@@ -218,7 +219,7 @@ def teacher_agreement(cfg: TrainConfig, task: Task, episodes: int = 20) -> dict[
     from .llm.agreement import agreement
 
     stats = agreement(Gateway(llm_settings(cfg)), task, episodes, cfg.eval_seed, template=cfg.switches.prompt,
-                      noise=(cfg.teacher_noise, cfg.teacher_noise_kind, cfg.seed))
+                      noise=(cfg.teacher_noise, cfg.teacher_noise_kind, cfg.seed), offering=cfg.options_offered)
     return {**{k: stats[k] for k in ("agreement_steps", "agreement_distinct", "expert_probability", "distinct_prompts")},
             "agreement_episodes": stats["episodes"]}
 

@@ -1,7 +1,9 @@
 """π_LLM(a|s) = Σ_o P_LLM(o | Trans(s)) · ActionNet(a | o, s), for a batch of observations.
 
 The same Trans, options and ActionNet serve every method, so methods differ only in how
-they use this distribution (docs/manual.md, "Methods"). ``smoothing`` mixes in a little of the uniform
+they use this distribution (docs/manual.md, "Methods"). ``offering`` picks the options the
+teacher is offered: those that can act in the state (``applicable``, default) or the task's
+full list (``all``: the paper's LLM×HRL on Crafter; ``Task.offered``). ``smoothing`` mixes in a little of the uniform
 action distribution so that KL terms against π_LLM stay finite (the ActionNet is one-hot);
 ``noise`` corrupts the option distribution (the teacher-noise studies): ``uniform`` mixes in
 uniform noise; ``systematic`` makes the teacher confidently wrong in a fraction ``noise`` of
@@ -42,8 +44,8 @@ def noisy(probs: np.ndarray, text: str, labels: list[str], noise: float, kind: s
 
 class Teacher:
     def __init__(self, task: Task, gateway: Gateway, prompt_task: str | None = None, smoothing: float = 0.01,
-                 noise: float = 0.0, noise_kind: str = "uniform", seed: int = 0):
-        self.task, self.gateway = task, gateway
+                 noise: float = 0.0, noise_kind: str = "uniform", seed: int = 0, offering: str = "applicable"):
+        self.task, self.gateway, self.offering = task, gateway, offering
         self.prompt_task = prompt_task  # which prompt template (baseline vs IHAC prompt)
         self.smoothing, self.noise, self.noise_kind, self.seed = smoothing, noise, noise_kind, seed
         # The last answers by observation: a state met again (a student dithering in place)
@@ -57,7 +59,7 @@ class Teacher:
         self.noise_met: dict[str, bool] | None = {} if noise and noise_kind == "systematic" else None
 
     def _options_text_probs(self, obs: np.ndarray) -> tuple[list, str, np.ndarray]:
-        offered = self.task.options(obs)
+        offered = self.task.offered(obs, self.offering)
         labels = [o.label for o in offered]
         text = self.task.trans(obs)
         probs = self.gateway.option_distribution(self.task, text, labels, obs=obs, template=self.prompt_task)

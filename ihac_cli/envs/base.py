@@ -60,6 +60,10 @@ def gym_factory(env_id: str) -> Callable[..., gym.Env]:
     return make_env
 
 
+#: Which options the teacher is offered in a state (``TrainConfig.options_offered``).
+OFFERINGS = ("applicable", "all")
+
+
 #: What every evaluation records, whatever the family (a family without its own table gets these).
 STANDARD_COLUMNS = (
     ReportColumn("avg_step", "avg_steps", "avg_steps", 1),
@@ -106,10 +110,36 @@ class Task:
     #: Named network presets (``TrainConfig.network``): config values a name stands for, e.g.
     #: Crafter's ``impala`` = the paper's pixel network, 1024 hidden units and PPG's aux phase.
     networks: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: ``options_offered=all`` (``OFFERINGS``): every option label the task can offer, in the
+    #: order ``options`` offers them (Crafter: the paper's 11), and the option a label stands
+    #: for in a state. One the state does not offer still acts: its ActionNet explores where
+    #: its target is unknown, or takes the option's action, which the game then ignores. Empty
+    #: where the task has no fixed list (its options name what the state holds); then
+    #: ``all_refused`` says why in one line, and ``all`` is refused.
+    all_labels: tuple[str, ...] = ()
+    option_for: Callable[[str, np.ndarray], Option] | None = None
+    all_refused: str = ""
+    #: What the paper's own runs offered the teacher in a state (its appendix B): ``all`` where
+    #: its LLM×HRL chose among the full list every step (Crafter), else ``applicable``. The
+    #: report's token accounting bills the paper's LLM×HRL one call per option of it.
+    paper_offering: str = "applicable"
 
     @property
     def n_actions(self) -> int:
         return len(self.action_names)
+
+    def offered(self, obs: np.ndarray, offering: str = "applicable") -> list[Option]:
+        """The options the teacher is offered in a state: those that can act there
+        (``applicable``, ``options``) or the task's full list (``all``)."""
+        if offering == "all":
+            if self.option_for is None:
+                raise ValueError(self.all_refused or f"{self.name} has no full option list")
+            return [self.option_for(label, obs) for label in self.all_labels]
+        return self.options(obs)
+
+    def offered_labels(self, text: str, offering: str = "applicable") -> list[str]:
+        """``offered``'s labels for a Trans text (``ihac llm ask``)."""
+        return list(self.all_labels) if offering == "all" else self.text_options(text)
 
     def configured(self, reward: str = "", encoder: str = "") -> Task:
         """This task with its env built for a run's settings: the reward it trains on and what

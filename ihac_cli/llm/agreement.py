@@ -14,12 +14,14 @@ from .prompts import DEFAULT_STYLE
 
 
 def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray, template: str | None = None,
-                         noise: tuple[float, str, int] = (0.0, "uniform", 0)) -> tuple[list, np.ndarray]:
-    """The teacher's options and distribution in a state; ``noise`` = (ε, kind, run seed) of
-    the teacher-noise studies, applied as the trainer's Teacher applies it."""
+                         noise: tuple[float, str, int] = (0.0, "uniform", 0),
+                         offering: str = "applicable") -> tuple[list, np.ndarray]:
+    """The teacher's options (``offering``: ``Task.offered``) and distribution in a state;
+    ``noise`` = (ε, kind, run seed) of the teacher-noise studies, applied as the trainer's
+    Teacher applies it."""
     from ..algos.teacher import noisy
 
-    offered = task.options(obs)
+    offered = task.offered(obs, offering)
     labels = [o.label for o in offered]
     text = task.trans(obs)
     dist = gateway.option_distribution(task, text, labels, obs=obs, template=template)
@@ -27,7 +29,7 @@ def teacher_distribution(gateway: Gateway, task: Task, obs: np.ndarray, template
 
 
 def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, template: str | None = None,
-              noise: tuple[float, str, int] = (0.0, "uniform", 0)) -> dict[str, Any]:
+              noise: tuple[float, str, int] = (0.0, "uniform", 0), offering: str = "applicable") -> dict[str, Any]:
     """Drive ``episodes`` episodes with the expert; ask the teacher (prompt style
     ``template``) on every state and compare its top option with the expert's (per distinct
     prompt and per step). Then play the same seeds with the teacher's top option driving the
@@ -41,7 +43,7 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
             obs, _ = env.reset(seed=seed + k)
         done = False
         while not done:
-            offered, dist = teacher_distribution(gateway, task, obs, template, noise)
+            offered, dist = teacher_distribution(gateway, task, obs, template, noise, offering)
             expert = task.expert(obs)
             same = offered[int(np.argmax(dist))] == expert
             distinct[(task.trans(obs), tuple(o.label for o in offered))] = same
@@ -55,7 +57,7 @@ def agreement(gateway: Gateway, task: Task, episodes: int, seed: int = 0, templa
     env.close()
 
     def teacher_acts(obs: np.ndarray) -> int:
-        offered, dist = teacher_distribution(gateway, task, obs, template, noise)
+        offered, dist = teacher_distribution(gateway, task, obs, template, noise, offering)
         return int(np.argmax(task.action_net(offered[int(np.argmax(dist))], obs)))
 
     driven = run_episodes(task, teacher_acts, episodes, seed)

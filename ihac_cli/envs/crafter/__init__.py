@@ -47,4 +47,6 @@ for _name, _aliases, _goal, _achievements, _desc in _SPECS:
         action_names=skills.ACTIONS, max_steps=MAX_STEPS, aliases=_aliases, description=_desc,
         preset_overrides=PRESET, encoders=("crafter-local", "impala"), outcomes=_achievements,
         rewards=("task", "upstream"), encoder_env_options={"impala": {"obs_mode": "pixels"}}, networks=NETWORKS,
+        # The paper's LLMxHRL chooses among all 11 options at every step (appendix B.4).
+        all_labels=skills.LABELS, option_for=skills.option_for, paper_offering="all",
     ))

@@ -177,6 +177,15 @@ def options(obs: np.ndarray) -> list[Option]:
     return [Option(SKILLS[label][0], SKILLS[label][1], label) for label in _offered(state, ids)]
 
 
+def option_for(label: str, obs: np.ndarray) -> Option:
+    """The option a label stands for (``options_offered=all``), whether or not the state offers
+    it: the ActionNet explores where its target is unknown, and takes the interaction
+    otherwise (``do``, ``sleep``, ``place_table``, ``make_*``), which the game ignores where
+    it cannot act (no wood, no table within reach)."""
+    kind, target = SKILLS[label]
+    return Option(kind, target, label)
+
+
 def text_options(text: str) -> list[str]:
     """Option labels for a Trans text (``ihac llm ask``), in the order ``options`` offers them."""
     clean = text.replace("<", "").replace(">", "")

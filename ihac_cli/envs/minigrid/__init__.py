@@ -31,6 +31,11 @@ def _register(name: str, cls: type, max_steps: int) -> str:
     return env_id
 
 
+#: ``options_offered=all``: the full option list of each task whose layout holds one object of
+#: each kind (TwoDoorKey's two doors are named by how many are known: refused there).
+_ALL_LABELS = {"SimpleDoorKey": skills.full_labels(box=False), "KeyInBox": skills.full_labels(box=True),
+               "RandomBoxKey": skills.full_labels(box=True)}
+
 TASKS: list[Task] = []
 for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
     _id = _register(_name, _cls, _max_steps)
@@ -49,5 +54,8 @@ for _name, _cls, _aliases, _max_steps, _desc in _SPECS:
             max_steps=_max_steps,
             aliases=_aliases,
             description=_desc,
+            all_labels=_ALL_LABELS.get(_name, ()),
+            option_for=skills.option_for if _name in _ALL_LABELS else None,
+            all_refused="" if _name in _ALL_LABELS else skills.TWO_DOORS,
         )
     )

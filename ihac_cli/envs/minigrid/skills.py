@@ -105,6 +105,35 @@ def text_options(text: str) -> list[str]:
     return offered
 
 
+#: ``options_offered=all``: the labels ``full_labels`` lists, by the skill each names.
+_FULL_KINDS = {"explore": "explore", "go to key, pick up key": "pickup", "go to box, toggle box": "toggle",
+               "go to door, open door": "open", "drop key": "drop", "drop box": "drop"}
+_TARGET_KIND = {"pickup": KEY, "toggle": BOX, "open": DOOR}
+#: Why TwoDoorKey refuses ``options_offered=all``.
+TWO_DOORS = ("options_offered=all is refused on TwoDoorKey: Trans names its doors by how many are known ('door', "
+             "or 'door 1' and 'door 2'), so it has no fixed option list; use applicable")
+
+
+def full_labels(box: bool) -> tuple[str, ...]:
+    """Every label ``options`` can offer in a task whose layout holds one key, one door and,
+    with ``box``, one box (``options_offered=all``), in the order ``options`` offers them."""
+    return tuple(label for label in _FULL_KINDS if box or "box" not in label)
+
+
+def option_for(label: str, obs: np.ndarray) -> Option:
+    """The option a label of ``full_labels`` stands for in a state: the state's own where it
+    offers the label, else the skill aimed at the known object it names (picking up a key
+    while holding something, which the game ignores), else at nothing (the ActionNet
+    explores); a drop with empty hands is a drop the game ignores."""
+    view, known, offered = _read(obs)
+    for option in offered:
+        if option.label == label:
+            return option
+    kind = _FULL_KINDS[label]
+    cells = known.get(_TARGET_KIND.get(kind, -1), [])
+    return Option(kind, cells[0] if cells else None, label)
+
+
 def _one_hot(action: int) -> np.ndarray:
     dist = np.zeros(N_ACTIONS, dtype=np.float32)
     dist[action] = 1.0
@@ -131,6 +160,8 @@ def action_net(option: Option, obs: np.ndarray) -> np.ndarray:
         front_free = view.passable[view.front] and view.obj[view.front] != DOOR
         return _one_hot(DROP if front_free else LEFT)
     interact = PICKUP if option.kind == "pickup" else TOGGLE
+    if option.target is None:  # options_offered=all: an option whose object is not known yet
+        return _explore(view)
     step = plan_to_face(view, {option.target})
     if step is None:
         return _explore(view)

@@ -42,6 +42,6 @@ for _name, _aliases, _max_steps, _desc in _SPECS:
         name=_name, family=FAMILY, env_id=_id, make_env=gym_factory(_id), trans=_trans, options=_options,
         action_net=_action_net, expert=_expert, text_options=_text_options, action_names=_names,
         max_steps=_max_steps, aliases=_aliases, description=_desc, preset_overrides=PRESET,
-        encoders=("nethack-glyphs",), rewards=_REWARDS,
+        encoders=("nethack-glyphs",), rewards=_REWARDS, all_refused=skills.NO_FULL_LIST,
     ))
 

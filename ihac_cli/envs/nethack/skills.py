@@ -27,6 +27,9 @@ OFFSETS = {"north": (0, -1), "east": (1, 0), "south": (0, 1), "west": (-1, 0), "
            "southeast": (1, 1), "southwest": (-1, 1), "northwest": (-1, -1)}
 PAPER_ORDER = ("north", "south", "east", "west", "northwest", "northeast", "southwest", "southeast")
 DRINK_PROMPT = "What do you want to drink?"
+#: Why NetHack refuses ``options_offered=all``.
+NO_FULL_LIST = ("options_offered=all is refused on NetHack: its options name what the state holds (an attack per "
+                "kind of adjacent monster, a drink per potion held), so it has no full option list; use applicable")
 _ARTICLE = re.compile(r"^(a|an|the|\d+)\s+")
 
 
