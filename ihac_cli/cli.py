@@ -59,7 +59,13 @@ RunsDir = Annotated[Path, typer.Option("--runs-dir", envvar="IHAC_RUNS_DIR", hel
 Positive = functools.partial(typer.Option, min=1)
 
 
-LLMBackend = Annotated[str, typer.Option("--llm", "--backend", envvar="IHAC_LLM", help=f"Teacher backend: {one_of(LLM_BACKENDS)}.")]
+def _llm_backend_option(default_note: str = "") -> Any:
+    """The one ``--llm`` option (alias ``--backend``, env IHAC_LLM) every command takes."""
+    return typer.Option("--llm", "--backend", envvar="IHAC_LLM",
+                        help=f"Teacher backend: {one_of(LLM_BACKENDS)}, or answers:FILE{default_note}.")
+
+
+LLMBackend = Annotated[str, _llm_backend_option()]
 LLMMode = Annotated[str, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help=f"{one_of(LLM_MODES)}.")]
 LLMModel = Annotated[str | None, typer.Option("--llm-model", envvar="IHAC_LLM_MODEL",
                                              help="local: HF model dir or .gguf [default: embedded SmolLM2-135M]; openai: model name.")]
@@ -117,8 +123,7 @@ def train(
     tensorboard: Annotated[bool, typer.Option("--tensorboard", help="Also write TensorBoard scalars under RUN_DIR/tensorboard "
                                                                     "(pip install 'ihac-cli[tensorboard]').")] = False,
     variant: Annotated[str | None, typer.Option(help=f"Ablation variant of {proposed().name}: {', '.join(variant_names())}.")] = None,
-    llm: Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help=f"Teacher backend: {one_of(LLM_BACKENDS)} "
-                                                                             f"[default: {TrainConfig.llm_backend}].")] = None,
+    llm: Annotated[str | None, _llm_backend_option(f" [default: {TrainConfig.llm_backend}]")] = None,
     llm_mode: Annotated[str | None, typer.Option("--llm-mode", envvar="IHAC_LLM_MODE", help=f"{one_of(LLM_MODES)} [default: the method's].")] = None,
     llm_model: LLMModel = None,
     llm_base_url: LLMBaseURL = None,
@@ -479,7 +484,7 @@ Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local proce
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
 Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
-SweepLLM = Annotated[str | None, typer.Option("--llm", envvar="IHAC_LLM", help="Teacher backend [default: local].")]
+SweepLLM = Annotated[str | None, _llm_backend_option(f" [default: {TrainConfig.llm_backend}]")]
 RayAddress = Annotated[str | None, typer.Option("--ray-address", envvar="RAY_ADDRESS",
                                                 help="Ray cluster to join [default: start a local instance].")]
 

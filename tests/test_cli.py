@@ -305,3 +305,16 @@ def test_a_failed_write_gets_the_advice_its_errno_needs(tmp_path, monkeypatch, e
     line = " ".join(result.output.split())
     assert line.startswith(f"error: cannot write {tmp_path / 'results' / 'r'}") and advice in line
     assert ("free space" in line) == (errno_name == "ENOSPC") and ("fix the disk" in line) == (errno_name == "EIO")
+
+
+def test_every_command_takes_the_same_llm_option(tmp_path, tiny_train_args):
+    """One --llm declaration (alias --backend, env IHAC_LLM): ihac train took --backend nowhere."""
+    from typer.testing import CliRunner
+
+    from ihac_cli.cli import app
+
+    result = CliRunner().invoke(app, ["train", "--env", "SDK", "--method", "llmxhrl", "--backend", "oracle",
+                                      "--runs-dir", str(tmp_path), *tiny_train_args])
+    assert result.exit_code == 0, result.output
+    for command in (["train"], ["ablate"], ["sensitivity"], ["llm", "ask"], ["llm", "agree"]):
+        assert "--backend" in CliRunner().invoke(app, [*command, "--help"]).output
