@@ -28,6 +28,8 @@ from .errors import UserError
 from .methods import label_of, proposed
 from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, Run, collect, runs_frame
 from .sweep import SENSITIVITY as SWEEP_FIELD  # a sensitivity sweep's --param -> the config field it varies
+from .token_accounting import NOTES as ACCOUNTING_NOTES
+from .token_accounting import token_accounting_table
 
 #: Sweep kinds whose runs have tables of their own (ablation, sensitivity): they stay out of
 #: Table 1 and of the studies that compare settings of one method.
@@ -778,7 +780,8 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     global _partial
     _partial = []
     try:
-        tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity), "ablation": ablation_table(frame),
+        tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity),
+                  "token-accounting": token_accounting_table(once), "ablation": ablation_table(frame),
                   "ihac-vs-baselines": relative_table(once)}
         for param, rows in sensitivity_tables(frame).items():
             tables[f"sensitivity-{param}"] = rows
@@ -798,6 +801,7 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     # Each table's Markdown notes its own such cells.
     footers = {name: found.footer + ([f"note: {partial_note(mine)}"] if mine else [])
                for name in tables for mine in [[e for t, e in partial if t == name]]}
+    footers["token-accounting"] = [*footers["token-accounting"], *(f"note: {line}" for line in ACCOUNTING_NOTES)]
     figures: list[Path] = []
     if out_dir is None:
         return {"found": found, "tables": tables, "figures": figures, "frame": frame}

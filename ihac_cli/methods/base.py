@@ -69,6 +69,13 @@ class Method:
         """Config values the method brings beyond its switches (overridable with ``--set``)."""
         return {}
 
+    def paper_calls(self, offered: float) -> tuple[str, float] | None:
+        """How the paper's own runs of this method asked the LLM for one teacher query, for the
+        report's token accounting: (call pattern, calls per query), the pattern one of
+        ``llm.ledger.PATTERNS``; ``offered`` is how many options the paper offered per query
+        (``Task.paper_offering``). None where the paper ran no such method."""
+        return None
+
     def llm_mode(self, switches: Switches) -> str:
         """How the teacher is asked unless told: a method that distils the teacher's answer
         frequencies samples answers (as the paper's LLM4Teach), the others score the options."""

@@ -33,6 +33,10 @@ class IHAC(Method):
     proposed = True
     order = 10
 
+    def paper_calls(self, offered: float) -> tuple[str, float]:
+        """One answer per phase-I step (the paper's IHAC asks the LLM for an option)."""
+        return "generate", 1.0
+
 
 class IHACPlus(Method):
     """IHAC with an anchor KL at the switch (beyond the paper; docs/results.md, "IHAC's

@@ -12,3 +12,7 @@ class LLM4Teach(Method):
     summary = "PPO + distillation to the teacher's answers every step (a baseline)"
     switches = Switches(llm=True, prompt="baseline", sampling="none", il="off", distill=True, critic="v")
     order = 30
+
+    def paper_calls(self, offered: float) -> tuple[str, float]:
+        """The paper's LLM4Teach "queries the LLM five times per step" (§4.4)."""
+        return "sample", 5.0

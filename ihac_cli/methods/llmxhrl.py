@@ -12,3 +12,7 @@ class LLMxHRL(Method):
     summary = "PPO on actions from a fixed student/teacher mixture every step (a baseline)"
     switches = Switches(llm=True, prompt="baseline", sampling="fixed", il="off", distill=False, critic="v")
     order = 40
+
+    def paper_calls(self, offered: float) -> tuple[str, float]:
+        """The paper's LLM×HRL queries "11 times per step" on Crafter (§4.4): once per option offered."""
+        return "score", offered
