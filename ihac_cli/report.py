@@ -600,7 +600,7 @@ def _steps_row(axes: Any, ends: dict[str, tuple[bool, float]], steps_axis: str) 
     """The env-steps row's axes: ``steps_axis`` (``STEPS_AXES``), 0.1M-style ticks and an axis
     label that says where the axis is cut. ``ends``: per label, whether its method asks a
     teacher and the env steps its curve ends at."""
-    from matplotlib.ticker import FuncFormatter, MaxNLocator
+    from matplotlib.ticker import FuncFormatter, MaxNLocator, NullFormatter
 
     guided = [end for asks, end in ends.values() if asks]
     cut = max(guided) if guided else None
@@ -613,6 +613,7 @@ def _steps_row(axes: Any, ends: dict[str, tuple[bool, float]], steps_axis: str) 
     for ax in axes:
         if steps_axis == "log":
             ax.set_xscale("log")
+            ax.xaxis.set_minor_formatter(NullFormatter())  # a range under a decade labels its minor ticks
         else:
             ax.xaxis.set_major_locator(MaxNLocator(nbins=5, steps=[1, 2, 2.5, 5, 10]))
             if steps_axis == "cut" and longer:
@@ -762,6 +763,272 @@ def _curve_labels(frame: pd.DataFrame) -> tuple[dict[str, str], set[str]]:
     return labels, default
 
 
+#: The verdicts' scores: (name in the tables, the runs frame's column, higher is better).
+VERDICT_METRICS = (("final_success", "final_success_rate", True), (STEPS_TO, STEPS_TO, False))
+#: Thresholds of the performance profiles: final success (a share of runs above each), and
+#: how many env steps (a share of runs at the success threshold within each, log-spaced).
+PROFILE_POINTS = 11
+#: What the verdict tables hold, under their Markdown.
+VERDICT_NOTES = {
+    "aggregate": [
+        "IQM: the interquartile mean (the mean of the middle 50%) of all runs of all the method's tasks, rliable's "
+        "definition (Agarwal et al., NeurIPS 2021); ci: its 95% stratified-bootstrap interval (each task's seeds "
+        "resampled among themselves, percentile method, {reps:,} replicates, seed {seed}).",
+        "steps_to_0.9: env steps to the first evaluation at success >= 0.9; a run that never got there counts as its "
+        "env-step budget (its whole run), so the IQM and interval are lower bounds where runs never did (never: how many).",
+    ],
+    "improvement": [
+        "p: the probability of improvement (rliable): on each task the chance that a run of the method beats a run of "
+        "the other (ties count a half), averaged over the tasks both ran; for steps_to_0.9, beats = needs fewer env "
+        "steps (never reached: the run's budget). ci: 95% interval, each method's seeds resampled within each task "
+        "independently, {reps:,} replicates, seed {seed}. An interval holding 0.5 does not separate the two.",
+    ],
+    "profiles": [
+        "Performance profiles (rliable's score distributions): the share of all runs of the method's tasks with final "
+        "success above the threshold, or that reached success 0.9 within the threshold's env steps (never: never "
+        "within); ci: pointwise 95% stratified-bootstrap interval, {profile_reps:,} replicates, seed {seed}.",
+    ],
+}
+
+
+def _verdict_studies(frame: pd.DataFrame) -> list[tuple[dict[str, str], dict[str, dict[str, pd.DataFrame]]]]:
+    """What the verdicts compare: per results table, length and teacher (the runs without a
+    teacher, PPO, join every teacher's study), per method and task the runs of its only or
+    default setting, as ``ihac-vs-baselines`` takes them; a run in another method's default
+    setting counts as that method (``as_registered``: IHAC+ recorded as IHAC). Returns
+    (study, {method: {task: runs}}), methods in the registry's order."""
+    from .methods import method_names
+
+    if frame.empty:
+        return []
+    plain = as_registered(frame[~frame["sweep_kind"].isin(OWN_TABLE_KINDS) & (frame["variant"].fillna("") == "")])
+    out = []
+    for (table, iterations), part in sorted(plain.groupby(["table", "iterations"], sort=False),
+                                            key=lambda kg: (str(kg[0][0]), int(kg[0][1]))):
+        for teacher in sorted(set(part["teacher"]) - {"-"}) or ["-"]:
+            methods: dict[str, dict[str, pd.DataFrame]] = {}
+            for (method, task), g in part[part["teacher"].isin({teacher, "-"})].groupby(["method", "env"], sort=False):
+                one = _one_setting(g)
+                if one is not None:
+                    methods.setdefault(method, {})[task] = one
+            order = {m: i for i, m in enumerate(method_names())}
+            methods = {m: dict(sorted(t.items())) for m, t in sorted(methods.items(), key=lambda kv: order.get(kv[0], 99))}
+            if methods:
+                out.append(({"table": str(table), "iterations": str(iterations), "teacher": teacher}, methods))
+    return out
+
+
+def _verdict_scores(g: pd.DataFrame, column: str) -> tuple[np.ndarray, int]:
+    """A task's runs' scores on a verdict metric, and how many never reached the threshold
+    (counted at their env-step budget)."""
+    if column != STEPS_TO:
+        return g[column].to_numpy(dtype=float), 0
+    reached = g[STEPS_TO] if STEPS_TO in g else pd.Series(np.nan, index=g.index)
+    budget = g["env_steps"] if "env_steps" in g else pd.Series(np.nan, index=g.index)
+    if "final_env_steps" in g:
+        budget = budget.fillna(g["final_env_steps"])
+    return reached.fillna(budget).to_numpy(dtype=float), int(reached.isna().sum())
+
+
+def _verdict_label(method: str, by_task: dict[str, pd.DataFrame]) -> str:
+    """A method's label in the verdicts, with the fields that change what it is where its
+    setting leaves their defaults (``FLAGGED``: LLM4Teach scored), as ``ihac-vs-baselines``."""
+    flags = list(dict.fromkeys(f for g in by_task.values() for f in [_flagged(json.loads(g["setting"].iloc[0]))] if f))
+    return label_of(method) + (f" ({'; '.join(flags)})" if flags else "")
+
+
+def _separated(lo: float, hi: float, ours: str, theirs: str) -> str:
+    if lo > 0.5:
+        return f"{ours} better"
+    if hi < 0.5:
+        return f"{theirs} better"
+    return "not separated (interval holds 0.5)"
+
+
+def verdict_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
+    """The verdicts with the statistics the field trusts (rliable's, ``stats``): per study
+    (``_verdict_studies``) the IQM of each method with its stratified-bootstrap 95% interval
+    (``aggregate``), the probability that the proposed method improves on each other one with
+    its interval (``improvement``), and performance profiles at ``PROFILE_POINTS`` thresholds
+    (``profiles``), on final success and on env steps to a first success of 0.9 (runs that
+    never got there at their budget). Fixed bootstrap seeds (``stats.BOOTSTRAP_SEED``): the
+    same records give the same numbers."""
+    return verdicts(frame)[0]
+
+
+def verdicts(frame: pd.DataFrame) -> tuple[dict[str, list[dict[str, str]]], list[tuple[dict[str, str], dict, tuple[float, float]]]]:
+    """``verdict_tables``' tables, and per study the runs' scores its figure's profiles are
+    drawn from: (study, {method label: {metric: one array per task}}, the env-steps profile's
+    span); env steps are inf where a run never got there."""
+    from . import stats
+
+    aggregate, improvement, profiles, curves = [], [], [], []
+    for study, methods in _verdict_studies(frame):
+        key = "|".join(study.values())
+        tasks = sorted({t for by_task in methods.values() for t in by_task})
+        scores = {m: {t: {c: _verdict_scores(g, c) for _, c, _ in VERDICT_METRICS} for t, g in by_task.items()}
+                  for m, by_task in methods.items()}
+        labels = {m: _verdict_label(m, by_task) for m, by_task in methods.items()}
+        for method, by_task in scores.items():
+            row = {**study, "method": labels[method], "tasks": str(len(by_task)),
+                   "runs": str(sum(len(g) for g in methods[method].values())),
+                   "tasks_missing": ", ".join(t for t in tasks if t not in by_task)}
+            for name, column, _ in VERDICT_METRICS:
+                point, lo, hi = stats.iqm_interval([s[column][0] for s in by_task.values()], f"{key}|{method}|{name}|iqm")
+                digits = 0 if column == STEPS_TO else 3
+                row.update({f"{name}_iqm": f"{point:.{digits}f}", f"{name}_ci_low": f"{lo:.{digits}f}",
+                            f"{name}_ci_high": f"{hi:.{digits}f}"})
+                if column == STEPS_TO:
+                    row[f"{name}_never"] = f"{sum(s[column][1] for s in by_task.values())}/{row['runs']}"
+            aggregate.append(row)
+        ours = proposed().name
+        for other in (m for m in scores if m != ours and ours in scores):
+            common = [t for t in scores[ours] if t in scores[other]]
+            if not common:
+                continue
+            row = {**study, "method": labels[ours], "versus": labels[other], "tasks": str(len(common)),
+                   "runs": f"{sum(len(methods[ours][t]) for t in common)}/{sum(len(methods[other][t]) for t in common)}"}
+            for name, column, higher in VERDICT_METRICS:
+                sign = 1.0 if higher else -1.0
+                x = [sign * scores[ours][t][column][0] for t in common]
+                y = [sign * scores[other][t][column][0] for t in common]
+                point, lo, hi = stats.improvement_interval(x, y, f"{key}|{ours}>{other}|{name}|poi")
+                row.update({f"{name}_p": f"{point:.3f}", f"{name}_ci_low": f"{lo:.3f}", f"{name}_ci_high": f"{hi:.3f}",
+                            f"{name}_verdict": _separated(lo, hi, labels[ours], labels[other])})
+            improvement.append(row)
+        budgets = [v for by_task in scores.values() for s in by_task.values() for v in s[STEPS_TO][0]]
+        reached = [v for m, by_task in methods.items() for g in by_task.values() for v in g[STEPS_TO].dropna()]
+        end = max(budgets)
+        start = max(min(reached + budgets + [end / 10]), 1.0)
+        thresholds = {"final_success": np.linspace(0, 1, PROFILE_POINTS),
+                      STEPS_TO: np.unique([float(f"{v:.3g}") for v in np.geomspace(start, end, PROFILE_POINTS)])}
+        drawn: dict[str, dict[str, list[np.ndarray]]] = {}
+        for method, by_task in methods.items():
+            for name, column, higher in VERDICT_METRICS:
+                runs = []
+                for g in by_task.values():
+                    values = _verdict_scores(g, column)[0]
+                    runs.append(values if higher else np.where(g[STEPS_TO].isna(), np.inf, values))
+                drawn.setdefault(labels[method], {})[name] = runs
+                share, lo, hi = stats.profile(runs, thresholds[name], f"{key}|{method}|{name}|profile", above=higher)
+                profiles += [{**study, "method": labels[method], "metric": name,
+                              "threshold": f"{tau:g}" if higher else f"{tau:.0f}", "share": f"{s:.3f}",
+                              "ci_low": f"{a:.3f}", "ci_high": f"{b:.3f}"}
+                             for tau, s, a, b in zip(thresholds[name], share, lo, hi)]
+        curves.append((study, drawn, (start, end)))
+    tables = {"aggregate": aggregate, "improvement": improvement, "profiles": profiles} if aggregate else {}
+    return tables, curves
+
+
+def _verdict_notes(name: str) -> list[str]:
+    from . import stats
+
+    return [f"note: {line.format(reps=stats.REPS, profile_reps=stats.PROFILE_REPS, seed=stats.BOOTSTRAP_SEED)}"
+            for line in VERDICT_NOTES.get(name, [])]
+
+
+def plot_verdicts(tables: dict[str, list[dict[str, str]]], curves: list[tuple[dict[str, str], dict, tuple[float, float]]],
+                  out_dir: Path) -> list[Path]:
+    """The verdicts of each study as one figure beside the curves (``verdicts-<table>-<teacher>-
+    <iterations>.png``): the IQM of each method with its 95% interval on final success and on
+    env steps to 0.9, the probability that the proposed method improves on each other one, and
+    the performance profiles (``curves``: the runs' scores, ``verdicts``), drawn at 201
+    thresholds with their pointwise intervals."""
+    import re
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    from . import stats
+
+    written: list[Path] = []
+    study_keys = ("table", "iterations", "teacher")
+    studies = list(dict.fromkeys(tuple(r[k] for k in study_keys) for r in tables.get("aggregate", [])))
+    scores = {tuple(study[k] for k in study_keys): (drawn, span) for study, drawn, span in curves}
+    for study in studies:
+        mine = {name: [r for r in tables[name] if tuple(r[k] for k in study_keys) == study]
+                for name in ("aggregate", "improvement")}
+        table, iterations, teacher = study
+        fig, axes = plt.subplots(2, 3, figsize=(16, 8.5))
+        methods = [r["method"] for r in mine["aggregate"]]
+        colors = {m: f"C{i % 10}" for i, m in enumerate(methods)}
+        for col, (name, title) in enumerate((("final_success", "final success"),
+                                             (STEPS_TO, f"env steps to a first {SUCCESS_THRESHOLD:g}"))):
+            ax = axes[0, col]
+            for i, r in enumerate(mine["aggregate"]):
+                point, lo, hi = (float(r[f"{name}_{p}"]) for p in ("iqm", "ci_low", "ci_high"))
+                ax.errorbar([point], [i], xerr=[[point - lo], [hi - point]], fmt="o", capsize=4, color=colors[r["method"]])
+            ax.set_yticks(range(len(methods)), [f"{r['method']} ({r['tasks']} task{'s' * (r['tasks'] != '1')}, "
+                                                f"{r['runs']} runs)" for r in mine["aggregate"]])
+            ax.invert_yaxis()
+            ax.set_title(f"IQM of {title}, 95% CI")
+            if name == STEPS_TO:
+                ax.xaxis.set_major_formatter(FuncFormatter(_millions))
+                ax.set_xlabel("env steps (never reached: the run's budget)")
+            else:
+                ax.set_xlabel("final success")
+        ax = axes[0, 2]
+        versus = [r["versus"] for r in mine["improvement"]]
+        for k, (name, marker, label) in enumerate((("final_success", "o", "final success"),
+                                                   (STEPS_TO, "s", f"fewer env steps to {SUCCESS_THRESHOLD:g}"))):
+            for i, r in enumerate(mine["improvement"]):
+                point, lo, hi = (float(r[f"{name}_{p}"]) for p in ("p", "ci_low", "ci_high"))
+                ax.errorbar([point], [i + (k - 0.5) * 0.3], xerr=[[point - lo], [hi - point]], fmt=marker, capsize=3,
+                            color=f"C{k}", label=label if i == 0 else None)
+        ax.axvline(0.5, color="grey", linestyle="--", linewidth=1)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_yticks(range(len(versus)), [f"vs {v}" for v in versus])
+        ax.invert_yaxis()
+        by = mine["improvement"][0]["method"] if mine["improvement"] else ""
+        ax.set_title(f"P({by} > other), 95% CI" if by else "probability of improvement")
+        if versus:
+            ax.legend(fontsize="small")
+        for col, (name, xlabel) in enumerate((("final_success", "final success τ (share of runs above it)"),
+                                              (STEPS_TO, f"env steps τ (share of runs at {SUCCESS_THRESHOLD:g} within it)"))):
+            ax = axes[1, col]
+            runs = {m: scores[study][0][m][name] for m in methods}
+            grid = np.linspace(0, 1, 201) if name != STEPS_TO else np.geomspace(*scores[study][1], 201)
+            for method in methods:
+                share, lo, hi = stats.profile(runs[method], grid, "|".join(study) + f"|{method}|{name}|figure",
+                                              above=name != STEPS_TO)
+                ax.step(grid, share, where="post", color=colors[method], label=method)
+                ax.fill_between(grid, lo, hi, step="post", color=colors[method], alpha=0.15)
+            if name == STEPS_TO:
+                ax.set_xscale("log")
+                ax.xaxis.set_major_formatter(FuncFormatter(_millions))
+                ax.xaxis.set_minor_formatter(NullFormatter())
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_xlabel(xlabel)
+            ax.set_title("performance profile" + (", final success" if name != STEPS_TO else ", env steps"))
+            ax.legend(fontsize="small", loc="upper left" if name == STEPS_TO else "center left")
+        axes[1, 2].axis("off")
+        axes[1, 2].text(0.0, 1.0, "\n".join([
+            f"{table}, {teacher} teacher, {iterations} iterations.",
+            "IQM: mean of the middle 50% of all runs of all tasks.",
+            "95% CI: stratified bootstrap (seeds resampled within",
+            f"each task), {stats.REPS:,} replicates ({stats.PROFILE_REPS:,} for the",
+            f"profiles), percentile method, seed {stats.BOOTSTRAP_SEED}.",
+            f"Env steps to {SUCCESS_THRESHOLD:g}: a run that never got there counts",
+            "as its budget; in the profile it never gets there.",
+            "P(X > Y): chance a run of X beats one of Y on a task,",
+            "averaged over the tasks both ran; 0.5 inside the",
+            "interval: these seeds do not separate them.",
+            "rliable's estimators (Agarwal et al., NeurIPS 2021).",
+        ]), va="top", fontsize="small", transform=axes[1, 2].transAxes)
+        fig.tight_layout()
+        slug = re.sub(r"[^A-Za-z0-9._-]+", "-", teacher if teacher != "-" else "no-teacher")
+        path = out_dir / f"verdicts-{table}-{slug}-{iterations}.png"
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png", dpi=80)
+        plt.close(fig)
+        rundir.atomic_write_bytes(path, buf.getvalue())
+        written.append(path)
+    return written
+
+
 def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: str | None = None,
           sweep: str | None = None, smooth: int = 1, formats: tuple[str, ...] | list[str] = ("csv", "md"),
           steps_axis: str = "cut") -> dict[str, Any]:
@@ -788,6 +1055,8 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         quality = teacher_quality(frame)
         if quality:
             tables["teacher-quality"] = quality
+        verdict_rows, verdict_curves = verdicts(once)
+        tables.update(verdict_rows)  # aggregate, improvement, profiles
         partial = _partial
     finally:
         _partial = None
@@ -807,7 +1076,7 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         return {"found": found, "tables": tables, "figures": figures, "frame": frame}
     out_dir.mkdir(parents=True, exist_ok=True)
     for name, rows in tables.items():
-        write_table(out_dir, name, rows, tuple(formats), footer=footers[name])
+        write_table(out_dir, name, rows, tuple(formats), footer=footers[name] + _verdict_notes(name))
     kept = set(once["path"]) if not once.empty else set()
     plain = [r for r in found.finished if not _grid_study(r) and str(r.path) in kept]
     if plain:
@@ -836,6 +1105,7 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
         return f"{r.sweep['param']}={_swept_label(r.sweep['param'], r.config[SWEEP_FIELD[r.sweep['param']]])}"
 
     figures += plot_teacher_quality(frame, out_dir)
+    figures += plot_verdicts(tables, verdict_curves, out_dir)
     for kind, run_label in (("ablate", lambda r: r.config["variant"]), ("sensitivity", swept)):
         for sweep_dir, sweep_runs in _group(_sweep_runs(found.finished, kind), lambda r: r.sweep["dir"]).items():
             figures += plot_curves(sweep_runs, out_dir, run_label, name=sweep_dir, smooth=smooth, steps_axis=steps_axis)
