@@ -940,7 +940,7 @@ def plot_verdicts(tables: dict[str, list[dict[str, str]]], curves: list[tuple[di
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.ticker import FuncFormatter, NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
     from . import stats
 
@@ -998,15 +998,17 @@ def plot_verdicts(tables: dict[str, list[dict[str, str]]], curves: list[tuple[di
                 ax.fill_between(grid, lo, hi, step="post", color=colors[method], alpha=0.15)
             if name == STEPS_TO:
                 ax.set_xscale("log")
-                ax.xaxis.set_major_formatter(FuncFormatter(_millions))
+                decades = np.log10(grid[-1] / grid[0])
+                ax.xaxis.set_major_locator(LogLocator(subs=(1.0,) if decades > 2 else (1.0, 2.0, 5.0)))
                 ax.xaxis.set_minor_formatter(NullFormatter())
+                ax.xaxis.set_major_formatter(FuncFormatter(_millions))
             ax.set_ylim(-0.02, 1.02)
             ax.set_xlabel(xlabel)
             ax.set_title("performance profile" + (", final success" if name != STEPS_TO else ", env steps"))
-            ax.legend(fontsize="small", loc="upper left" if name == STEPS_TO else "center left")
+            ax.legend(fontsize="small", loc="best")
         axes[1, 2].axis("off")
         axes[1, 2].text(0.0, 1.0, "\n".join([
-            f"{table}, {teacher} teacher, {iterations} iterations.",
+            f"{table}, {iterations} iterations, teacher:", f"  {teacher}",
             "IQM: mean of the middle 50% of all runs of all tasks.",
             "95% CI: stratified bootstrap (seeds resampled within",
             f"each task), {stats.REPS:,} replicates ({stats.PROFILE_REPS:,} for the",
