@@ -308,7 +308,7 @@ def _coerce(name: str, type_name: Any, raw: str) -> Any:
         if type_name == "float":
             return float(raw)
         return raw
-    except ValueError:
+    except (ValueError, OverflowError):  # OverflowError: an int given as inf
         raise UserError(f"{name} expects a {type_name}, got {raw!r}") from None
 
 
