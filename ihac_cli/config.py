@@ -28,6 +28,21 @@ from .methods import Method, Switches, default_method, get_method, method_names
 #: is defined here until llm/ exports it.
 LLM_ON_MISS = ("error", "uniform", "ask:local", "ask:openai")
 
+#: The largest magnitude a float field may take: training computes in torch's float32, where
+#: anything larger is infinite (NaN and infinities are refused too).
+FLOAT32_MAX = 3.4028234663852886e38
+#: float32's smallest normal number: a positive epsilon below it is 0 in training (denormals are
+#: flushed), which divides by zero (adam_eps) or leaves the teacher one-hot (teacher_smoothing).
+FLOAT32_TINY = 1.1754943508222875e-38
+#: Bounds past which a value cannot work on any machine: torch seeds are 64-bit (seed + i per
+#: env), and the network, the threads and one iteration's rollout buffer (preallocated: steps x
+#: the encoded observation) would exhaust memory. The presets are far below (8 envs, 6,400 steps).
+SEED_MAX = 2**62
+MAX_NUM_ENVS = 1024
+MAX_HIDDEN = 8192
+MAX_TORCH_THREADS = 1024
+MAX_ROLLOUT_STEPS = 2**20
+
 
 def one_of(values: tuple[str, ...] | list[str]) -> str:
     """``a, b or c``: the valid values of a list, for messages and help texts."""
@@ -136,6 +151,11 @@ class TrainConfig:
 
     def validate(self) -> TrainConfig:
         """Canonicalise names and reject values that cannot work, with a one-line reason."""
+        for f in fields(self):  # NaN passes every comparison below: refuse it (and infinities) first
+            value = getattr(self, f.name)
+            if isinstance(value, float) and not abs(value) <= FLOAT32_MAX:
+                raise UserError(f"{f.name} must be a finite number (float32: at most {FLOAT32_MAX:.4g} in size), "
+                                f"got {value}")
         self.env = get_task(self.env).name
         method = get_method(self.method)
         if self.variant:
@@ -211,8 +231,33 @@ class TrainConfig:
         for name in ("entropy_coef", "value_coef"):
             if getattr(self, name) < 0:
                 raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("kl_target_coef", "ks_init", "ks_step", "ks_min"):
+            if getattr(self, name) < 0:
+                raise UserError(f"{name} must be >= 0, got {getattr(self, name)}")
+        for name in ("q_max", "il_max_grad_norm", "llm_timeout"):
+            if not getattr(self, name) > 0:
+                raise UserError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("adam_eps", "teacher_smoothing"):
+            if getattr(self, name) < FLOAT32_TINY:
+                raise UserError(f"{name} must be at least {FLOAT32_TINY:.2g} (float32's smallest normal number; "
+                                f"below it is 0 in training), got {getattr(self, name)}")
+        if self.llm_max_retries < 0:
+            raise UserError(f"llm_max_retries must be >= 0, got {self.llm_max_retries}")
         if self.seed < 0 or self.eval_seed < 0:
             raise UserError("seeds must be non-negative integers")
+        if self.seed > SEED_MAX or self.eval_seed > SEED_MAX:
+            raise UserError(f"seeds must be at most 2**62 ({SEED_MAX}); got seed {self.seed}, eval_seed {self.eval_seed}")
+        for name, limit in (("num_envs", MAX_NUM_ENVS), ("hidden", MAX_HIDDEN), ("torch_threads", MAX_TORCH_THREADS)):
+            if getattr(self, name) > limit:
+                raise UserError(f"{name} must be at most {limit}, got {getattr(self, name)}")
+        per_env = self.steps_per_iteration or -(-self.trajectories_per_iteration // self.num_envs) * task.max_steps
+        if per_env * self.num_envs > MAX_ROLLOUT_STEPS:
+            how = ("steps_per_iteration" if self.steps_per_iteration else
+                   f"trajectories_per_iteration / num_envs, rounded up, x {task.name}'s {task.max_steps} steps an episode")
+            raise UserError(f"an iteration's rollout buffer would hold {per_env * self.num_envs:,} steps ({how}, "
+                            f"x num_envs {self.num_envs}), more than {MAX_ROLLOUT_STEPS:,}; lower "
+                            f"{'steps_per_iteration' if self.steps_per_iteration else 'trajectories_per_iteration'} "
+                            "or num_envs")
         if self.final_eval_episodes > 100_000 or self.eval_episodes > 100_000:
             raise UserError("eval_episodes and final_eval_episodes are at most 100000 (the held-out seed ranges)")
         return self

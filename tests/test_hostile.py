@@ -36,3 +36,31 @@ def test_an_int_field_given_an_infinity_is_one_line(tmp_path, pair):
     runs, result = _train(tmp_path, "--set", pair)  # was: internal error (OverflowError)
     _refused(result, pair.split("=")[0], "expects a int")
     assert not runs.exists()
+
+
+@pytest.mark.parametrize("pair", [
+    "entropy_coef=nan", "value_coef=inf", "kl_target_coef=nan", "q_max=-inf", "il_max_grad_norm=nan",
+    "anchor_kl_coef=nan", "aux_kl_coef=nan", "ks_init=inf", "llm_timeout=nan", "max_grad_norm=inf",
+    "clip=1e308", "q_max=1e308", "entropy_coef=1e300",  # finite in Python, infinite in float32
+    "kl_target_coef=-1", "q_max=0", "il_max_grad_norm=-1", "ks_min=-1", "llm_timeout=0", "llm_max_retries=-1",
+    "adam_eps=1e-300", "teacher_smoothing=1e-300",  # 0 in float32: NaN in training
+])
+def test_a_float_field_that_cannot_work_is_refused_before_the_run_directory(tmp_path, pair):
+    # Each was accepted: a NaN passes `< 0`, and most crashed mid-run (internal error) after
+    # the run directory was made, or trained on nonsense (a negative KL coefficient).
+    runs, result = _train(tmp_path, "--method", "ihac", "--llm", "oracle", "--set", pair)
+    _refused(result, pair.split("=")[0])
+    assert not runs.exists()
+
+
+@pytest.mark.parametrize("pair", [
+    f"seed={2**63}", "torch_threads=1e12", "num_envs=1e12", "hidden=1e12", "trajectories_per_iteration=1e12",
+    "steps_per_iteration=1e12",
+])
+def test_a_size_that_cannot_fit_is_refused_before_the_run_directory(tmp_path, pair):
+    # Was: an internal error or "the environment failed (... can't allocate memory ...)" after
+    # the run directory existed (or, below the allocator's limit, memory exhausted).
+    runs = tmp_path / "runs"
+    args = ["train", "--env", "SDK", "--runs-dir", str(runs), "--quiet", "--iterations", "1", "--set", pair]
+    _refused(runner.invoke(app, args), pair.split("=")[0] if "traj" not in pair and "steps" not in pair else "rollout")
+    assert not runs.exists()
