@@ -105,6 +105,11 @@ def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dic
             phase, lam, ks = method.phase(cfg, it), method.sampling_lambda(cfg, it), method.distill_coef(cfg, it)
             stats = method.collect(run.algo, run.envs, run.rollout, teacher, cfg, it, prog.memory)
             losses = method.update(run.algo, run.rollout, cfg, it, prog.memory)
+            if not all(bool(torch.isfinite(p).all()) for p in run.algo.net.parameters()):
+                raise UserError(f"training diverged in iteration {it + 1}: the network's weights became NaN or "
+                                f"infinite; {run_dir} keeps the iterations saved before it, but resuming would "
+                                "diverge again: start a new run with a smaller learning_rate (now "
+                                f"{cfg.learning_rate:g}) or smaller loss coefficients")
             led = teacher.gateway.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.gateway.ledger.totals()

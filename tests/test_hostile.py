@@ -64,3 +64,11 @@ def test_a_size_that_cannot_fit_is_refused_before_the_run_directory(tmp_path, pa
     args = ["train", "--env", "SDK", "--runs-dir", str(runs), "--quiet", "--iterations", "1", "--set", pair]
     _refused(runner.invoke(app, args), pair.split("=")[0] if "traj" not in pair and "steps" not in pair else "rollout")
     assert not runs.exists()
+
+
+def test_training_that_diverges_ends_in_one_line_naming_the_cause(tmp_path, tiny_train_args):
+    # A learning rate no check can bound: was an internal error (RuntimeError: probability
+    # tensor contains inf or nan) from the next rollout or evaluation.
+    runs, result = _train(tmp_path, *tiny_train_args[4:], "--set", "learning_rate=1e12")
+    line = _refused(result, "diverged", "learning_rate", after_start=True)
+    assert "iteration 1" in line
