@@ -468,6 +468,8 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
         if teacher not in checked:
             check_teacher(cfg)
             checked.add(teacher)
+        # A grid's values name its runs' directories: none may leave the sweep's.
+        rundir.check_run_name(target, r.name, fix="use grid values without '..' (they name the run directories)")
     target.mkdir(parents=True, exist_ok=True)
     configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
     outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True),

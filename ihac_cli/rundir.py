@@ -265,9 +265,25 @@ def default_run_name(cfg: TrainConfig) -> str:
     return f"{cfg.env}-{cfg.method}-seed{cfg.seed}"
 
 
+def check_run_name(runs_dir: Path, name: str, fix: str = "give a short name relative to it (e.g. "
+                   "TwoDoorKey-ihac-seed0), and --runs-dir for another place") -> Path:
+    """``runs_dir / name`` for a name that stays inside ``runs_dir`` (``a/b`` does); a name
+    that is absolute, climbs out with ``..``, names ``runs_dir`` itself or cannot be a file
+    name is one line naming the fix."""
+    parts = Path(name).parts
+    why = ("is absolute" if Path(name).is_absolute() else "climbs out with '..'" if ".." in parts
+           else "names that directory itself" if not parts else "holds a NUL byte" if "\0" in name
+           else "has a part longer than 255 bytes" if any(len(os.fsencode(p)) > 255 for p in parts) else "")
+    if why:
+        raise UserError(f"run name {name[:80]!r} {why}; a run directory goes inside {runs_dir}: {fix}")
+    return Path(runs_dir) / name
+
+
 def create_run_dir(runs_dir: Path, name: str, cfg: TrainConfig) -> Path:
     """Make a new run directory and write its config; never touches an existing one."""
-    run_dir = Path(runs_dir) / name
+    run_dir = check_run_name(runs_dir, name)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise UserError(f"{run_dir} exists and is not a directory; choose another --run-name")
     if run_dir.exists():
         raise UserError(f"run directory {run_dir} already exists; continue it with --resume {run_dir} "
                         "or choose another --run-name")

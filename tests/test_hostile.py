@@ -3,6 +3,8 @@ a user can name. Each ends in one ``error:`` line (exit 2) before anything is wr
 should not be, or works; none is a traceback, a run directory left behind by a value validation
 could refuse, or a path outside the directory the user named (docs/reliability.md)."""
 
+import json
+
 import pytest
 from typer.testing import CliRunner
 
@@ -72,3 +74,30 @@ def test_training_that_diverges_ends_in_one_line_naming_the_cause(tmp_path, tiny
     runs, result = _train(tmp_path, *tiny_train_args[4:], "--set", "learning_rate=1e12")
     line = _refused(result, "diverged", "learning_rate", after_start=True)
     assert "iteration 1" in line
+
+
+@pytest.mark.parametrize("name", ["../escape", "a/../../escape", "/ABS", ".", "x" * 300, "a\0b"])
+def test_a_run_name_outside_runs_dir_is_refused(tmp_path, name):
+    # ../escape and an absolute name made the run outside --runs-dir; '.' advised
+    # '--resume RUNS_DIR'; an over-long name or a NUL was an internal error.
+    name = name.replace("/ABS", str(tmp_path / "abs"))
+    runs, result = _train(tmp_path, "--run-name", name)
+    _refused(result, "run name", str(runs))
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def test_a_run_name_that_is_a_file_says_so(tmp_path):
+    (tmp_path / "runs").mkdir()
+    (tmp_path / "runs" / "notes").write_text("mine")
+    _, result = _train(tmp_path, "--run-name", "notes")
+    assert "--resume" not in _refused(result, "not a directory")
+    assert (tmp_path / "runs" / "notes").read_text() == "mine"
+
+
+def test_a_sweep_grid_whose_values_leave_the_sweep_directory_is_refused(tmp_path):
+    grid = tmp_path / "grid.json"
+    grid.write_text(json.dumps({"base": {"env": "SDK", "iterations": 1}, "grid": {"llm_model": ["a/../../../out"]}}))
+    sweep = tmp_path / "sweeps" / "s"
+    result = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(sweep)])
+    _refused(result, "climbs out")
+    assert not (tmp_path / "sweeps").exists() and not (tmp_path / "out").exists()
