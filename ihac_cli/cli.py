@@ -19,7 +19,7 @@ from . import PROGRAM, rundir
 from .algos.teacher import NOISE_KINDS
 from .config import LLM_BACKENDS, LLM_MODES, LLM_ON_MISS, TrainConfig, one_of, parse_overrides, resolve_config
 from .envs import describe_tasks, family_defaults, get_task
-from .errors import Interrupted, UserError
+from .errors import Interrupted, UserError, write_advice
 from .llm.prompts import DEFAULT_STYLE
 from .methods import default_method, method_names, proposed, variant_names
 from .sweep import shipped_grids
@@ -470,7 +470,13 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
             checked.add(teacher)
         # A grid's values name its runs' directories: none may leave the sweep's.
         rundir.check_run_name(target, r.name, fix="use grid values without '..' (they name the run directories)")
-    target.mkdir(parents=True, exist_ok=True)
+    if target.exists() and not target.is_dir():
+        raise UserError(f"the sweep directory {target} exists and is not a directory; pass another --sweep-dir")
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file above it, no permission, ...
+        raise UserError(f"cannot make the sweep directory {target}: {exc.strerror}; "
+                        f"{write_advice(exc, target.parent)}, or pass another --sweep-dir") from None
     configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
     outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True),
                               executor=executor, ray_address=ray_address)

@@ -101,3 +101,11 @@ def test_a_sweep_grid_whose_values_leave_the_sweep_directory_is_refused(tmp_path
     result = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(sweep)])
     _refused(result, "climbs out")
     assert not (tmp_path / "sweeps").exists() and not (tmp_path / "out").exists()
+
+
+def test_a_sweep_dir_that_is_a_file_is_one_line(tmp_path):
+    (tmp_path / "f").write_text("mine")
+    result = runner.invoke(app, ["ablate", "--env", "SDK", "--seeds", "0", "--variant", "Base", "--llm", "oracle",
+                                 "--iterations", "1", "--sweep-dir", str(tmp_path / "f")])
+    _refused(result, "not a directory")  # was: internal error (FileExistsError)
+    assert (tmp_path / "f").read_text() == "mine"
