@@ -67,6 +67,10 @@ def archive(runs_dir: Path, out_dir: Path) -> tuple[list[Path], list[Path], list
     if not runs_dir.is_dir():
         raise UserError(f"{runs_dir} is not a directory; pass a directory of runs made by 'ihac train'")
     out_real = out_dir.resolve()
+    if out_real == runs_dir.resolve():
+        raise UserError(f"--out {out_dir} is {runs_dir} itself; archive into another directory (e.g. results/<study>)")
+    if out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir} exists and is not a directory; pass a directory for the records")
     runs, in_progress, skipped = [], [], []
     for top, dirs, files in os.walk(runs_dir):  # never into a linked directory
         here = Path(top)

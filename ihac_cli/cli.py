@@ -397,6 +397,9 @@ def report(
     if steps_axis not in rep.STEPS_AXES:
         raise UserError(f"--steps-axis takes {', '.join(rep.STEPS_AXES)}, got {steps_axis!r}")
     to_stdout = str(out_dir) == "-"
+    if not to_stdout and out_dir.exists() and not out_dir.is_dir():
+        raise UserError(f"--out {out_dir} exists and is not a directory; pass a directory for the tables and figures "
+                        "(or - for Markdown on stdout)")
     built = rep.build(runs, None if to_stdout else out_dir, env, method, sweep, smooth=smooth, formats=chosen,
                       steps_axis=steps_axis)
     found = built["found"]

@@ -109,3 +109,14 @@ def test_a_sweep_dir_that_is_a_file_is_one_line(tmp_path):
                                  "--iterations", "1", "--sweep-dir", str(tmp_path / "f")])
     _refused(result, "not a directory")  # was: internal error (FileExistsError)
     assert (tmp_path / "f").read_text() == "mine"
+
+
+def test_archive_and_report_refuse_an_out_that_cannot_hold_them(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    (tmp_path / "f").write_text("mine")
+    _refused(runner.invoke(app, ["archive", str(runs), "--out", str(runs)]), "itself")  # was: 'archived' onto itself
+    _refused(runner.invoke(app, ["archive", str(runs), "--out", str(tmp_path / "f")]), "not a directory")
+    # report: was an internal error (FileExistsError)
+    _refused(runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path / "f")]), "not a directory")
+    assert (tmp_path / "f").read_text() == "mine"
