@@ -641,6 +641,12 @@ def llm_export(
     from .llm.cache import PromptCache, default_cache_dir
 
     task = get_task(env).name if env else None
+    if out_file.is_dir() or not out_file.name:
+        raise UserError(f"--out {out_file} is a directory; name the answer set's file, e.g. {out_file / 'answers.jsonl.gz'}")
+    if out_file.exists() or out_file.is_symlink():
+        # Runs record a set's sha256 and refuse to resume on another: an export never replaces one.
+        raise UserError(f"--out {out_file} already exists; an answer set is never overwritten (runs that used it "
+                        "would not resume): choose another --out, or move it away first")
     cache = PromptCache(llm_cache or default_cache_dir(), required=True)
     try:
         header = export_answers(cache, out_file, task, model)

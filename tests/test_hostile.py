@@ -120,3 +120,13 @@ def test_archive_and_report_refuse_an_out_that_cannot_hold_them(tmp_path):
     # report: was an internal error (FileExistsError)
     _refused(runner.invoke(app, ["report", "--runs", str(runs), "--out", str(tmp_path / "f")]), "not a directory")
     assert (tmp_path / "f").read_text() == "mine"
+
+
+def test_llm_export_refuses_a_directory_and_never_replaces_a_set(tmp_path):
+    cache = tmp_path / "cache"
+    _refused(runner.invoke(app, ["llm", "export", "--out", str(tmp_path), "--llm-cache", str(cache)]),
+             "is a directory", "answers.jsonl.gz")
+    old = tmp_path / "set.jsonl"
+    old.write_text("an answer set runs were trained on\n")  # was: overwritten by the next export
+    _refused(runner.invoke(app, ["llm", "export", "--out", str(old), "--llm-cache", str(cache)]), "already exists")
+    assert old.read_text() == "an answer set runs were trained on\n"
