@@ -25,7 +25,7 @@ import pandas as pd
 from . import rundir
 from .envs.base import ReportColumn
 from .errors import UserError
-from .methods import label_of, proposed
+from .methods import label_of, method_names, proposed
 from .results import ITERATIONS_TO, STEPS_TO, SUCCESS_THRESHOLD, Run, collect, runs_frame
 from .sweep import SENSITIVITY as SWEEP_FIELD  # a sensitivity sweep's --param -> the config field it varies
 from .token_accounting import NOTES as ACCOUNTING_NOTES
@@ -235,6 +235,34 @@ def results_tables(frame: pd.DataFrame) -> dict[str, list[dict[str, str]]]:
                          **{f"paper_{c.name}": p.get(c.paper_metric, "") for c in columns},
                          "paper_tokens": p.get("consumed_tokens", "")})
     return out
+
+
+def walltime_table(results: dict[str, list[dict[str, str]]]) -> list[dict[str, str]]:
+    """Wall time per run (the results tables' ``minutes``) of each method's default setting as a
+    task × method pivot, a row per (task, iterations, teacher); runs without a teacher (PPO)
+    join every teacher's row of their task and length."""
+    rows: dict[tuple[str, str, str], dict[str, str]] = {}
+    untaught: list[dict[str, str]] = []
+    for table_rows in results.values():
+        for r in table_rows:
+            if not r.get("minutes") or r.get("setting") not in ("", "default"):
+                continue
+            if r["teacher"] == "-":
+                untaught.append(r)
+                continue
+            key = (r["task"], r["iterations"], r["teacher"])
+            rows.setdefault(key, {"task": r["task"], "iterations": r["iterations"], "teacher": r["teacher"]})
+            rows[key][r["method"]] = f"{r['minutes']} min"
+    for r in untaught:
+        mine = [row for (task, its, _), row in rows.items() if (task, its) == (r["task"], r["iterations"])]
+        if not mine:
+            mine = [rows.setdefault((r["task"], r["iterations"], "-"),
+                                    {"task": r["task"], "iterations": r["iterations"], "teacher": "-"})]
+        for row in mine:
+            row[r["method"]] = f"{r['minutes']} min"
+    methods = [label_of(m) for m in method_names()]
+    shown = [m for m in methods if any(m in row for row in rows.values())]
+    return [{k: row.get(k, "—") for k in ("task", "iterations", "teacher", *shown)} for row in rows.values()]
 
 
 def tokens_table(frame: pd.DataFrame) -> list[dict[str, str]]:
@@ -1049,7 +1077,8 @@ def build(runs_dir: Path, out_dir: Path | None, env: str | None = None, method: 
     global _partial
     _partial = []
     try:
-        tables = {**results_tables(once), "tokens": tokens_table(not_sensitivity),
+        results = results_tables(once)
+        tables = {**results, "walltime": walltime_table(results), "tokens": tokens_table(not_sensitivity),
                   "token-accounting": token_accounting_table(once), "ablation": ablation_table(frame),
                   "ihac-vs-baselines": relative_table(once)}
         for param, rows in sensitivity_tables(frame).items():

@@ -438,3 +438,28 @@ def test_a_teacher_asked_otherwise_than_the_methods_own_way_is_named_so():
         config = {**dataclasses.asdict(resolve_config(method=method)), "llm_backend": "local", "llm_mode": mode}
         assert _flagged(config) == (f"llm_mode={mode}" if named else ""), (method, mode)
         assert _flagged({**config, "llm_backend": "oracle"}) == ""
+
+
+def test_walltime_table_pivots_the_default_settings_minutes(tmp_path):
+    from ihac_cli.report import walltime_table
+
+    results = {"table1": [
+        {"task": "KeyInBox", "method": "IHAC", "teacher": "oracle", "iterations": "5000", "setting": "", "minutes": "7.4–11.0"},
+        {"task": "KeyInBox", "method": "IHAC", "teacher": "oracle", "iterations": "5000", "setting": "kl=0", "minutes": "1.0"},
+        {"task": "KeyInBox", "method": "PPO", "teacher": "-", "iterations": "5000", "setting": "", "minutes": "22.5–26.5"},
+        {"task": "TwoDoorKey", "method": "PPO", "teacher": "-", "iterations": "5000", "setting": "", "minutes": "77.0"},
+    ]}
+    rows = walltime_table(results)
+    assert rows == [{"task": "KeyInBox", "iterations": "5000", "teacher": "oracle", "IHAC": "7.4–11.0 min",
+                     "PPO": "22.5–26.5 min"},
+                    {"task": "TwoDoorKey", "iterations": "5000", "teacher": "-", "IHAC": "—", "PPO": "77.0 min"}]
+
+
+@pytest.mark.slow
+def test_the_docs_wall_time_table_is_the_reports(tmp_path):
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    result = runner.invoke(app, ["report", "--runs", str(root / "results/minigrid-oracle-5000"), "--out", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "walltime.md").read_text().strip() in (root / "docs/reproduce.md").read_text()
