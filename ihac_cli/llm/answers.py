@@ -40,7 +40,6 @@ from .cache import PromptCache, cache_key, served
 
 FORMAT = "ihac-answers"
 VERSION = 1
-ON_MISS = ("error", "uniform")  # or ask:<backend>
 #: The most a set may hold once decompressed, and one line of it. The shipped set is 124 KB
 #: with 2 KB lines; a sample-mode set of a big model for every task stays far below both.
 MAX_SET_BYTES = 256 * 2**20

@@ -110,9 +110,6 @@ class Ledger:
     def miss(self) -> None:
         self.current.misses += 1
 
-    def parse_failure(self) -> None:
-        self.current.parse_failures += 1
-
     def close_iteration(self) -> dict[str, float]:
         """The row for the iteration that just ended; counting starts afresh."""
         row, self.current = self.current, LedgerRow()
