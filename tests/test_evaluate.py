@@ -93,7 +93,8 @@ _FAMILIES = {
 }
 
 
-@pytest.mark.parametrize("family", list(_FAMILIES))
+@pytest.mark.parametrize("family", [pytest.param(f, marks=pytest.mark.slow) if f == "crafter-impala" else f
+                                    for f in _FAMILIES])  # impala: 20 s, and test_crafter trains it end to end
 def test_ihac_eval_with_no_flags_replays_the_runs_own_final_test(tmp_path, family):
     """One evaluator: ``ihac eval RUN`` plays result.json's final test exactly (the same
     layouts, episodes, sampling seed and determinism), and ``--checkpoint best`` its best test."""
