@@ -44,9 +44,6 @@ class JSRL(Method):
             return max_steps
         return round(memory["h0"] * (1 - memory["stage"] / STAGES))
 
-    def asks_teacher(self, cfg: Any, iteration: int) -> bool:
-        return True  # while h > 0; collect asks only for the steps the teacher takes
-
     def collect(self, algo: Any, envs: Any, state: Any, teacher: Any, cfg: Any, iteration: int,
                 memory: dict[str, Any]) -> Any:
         h = self.horizon(memory, algo.buffer.capacity)
