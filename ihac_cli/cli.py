@@ -433,7 +433,7 @@ def report(
 def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, description: dict, sweep_dir: Path | None,
                   runs_dir: Path, iterations: int | None, workers: int, dry_run: bool, set_: list[str] | None,
                   llm: str | None, executor: str = "local", ray_address: str | None = None,
-                  base: dict | None = None) -> None:
+                  base: dict | None = None, batch_seeds: int = 1) -> None:
     from . import sweep
 
     options = {"env": ("env", f"--env {env}", env), "iterations": ("iterations", f"--iterations {iterations}", iterations),
@@ -474,6 +474,12 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
             checked.add(teacher)
         # A grid's values name its runs' directories: none may leave the sweep's.
         rundir.check_run_name(target, r.name, fix="use grid values without '..' (they name the run directories)")
+    if batch_seeds > 1:
+        from .batch import check_batchable
+
+        settings = {(c.env, c.reward, c.encoder): c for c in (resolve_config(**{**base, **r.overrides}) for r in runs)}
+        for cfg in settings.values():
+            check_batchable(cfg)
     if target.exists() and not target.is_dir():
         raise UserError(f"the sweep directory {target} exists and is not a directory; pass another --sweep-dir")
     try:
@@ -483,7 +489,7 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
                         f"{write_advice(exc, target.parent)}, or pass another --sweep-dir") from None
     configs = sweep.prepare(target, {"kind": kind, **description}, runs, base)
     outcome = sweep.run_sweep(target, runs, configs, workers, echo=lambda m: err.print(m, markup=False, soft_wrap=True),
-                              executor=executor, ray_address=ray_address)
+                              executor=executor, ray_address=ray_address, batch_seeds=batch_seeds)
     failed = [n for n, o in outcome.items() if o.startswith("failed")]
     out.print(f"{kind} sweep {target}: {len(outcome) - len(failed)}/{len(outcome)} runs finished"
               + (f"; failed (rerun to retry): {', '.join(failed)}" if failed else ""))
@@ -494,6 +500,9 @@ def _sweep_common(ctx: typer.Context, kind: str, env: str | None, runs, descript
 SweepDir = Annotated[Path | None, typer.Option("--sweep-dir", help="Sweep directory [default: RUNS_DIR/sweeps/KIND-ENV...].")]
 Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local process pool).")]
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
+BatchSeeds = Annotated[int, typer.Option("--batch-seeds", min=1, help=(
+    "Train up to this many seeds of one setting together in one process (one run directory "
+    "each, as alone; their acting stacked: fewer core-hours per run)."))]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
 Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
 SweepLLM = Annotated[str | None, _llm_backend_option(f" [default: {TrainConfig.llm_backend}]")]
@@ -511,7 +520,7 @@ def ablate(
     iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
-    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None,
+    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None, batch_seeds: BatchSeeds = 1,
 ) -> None:
     """The paper's ablation (§4.5): Base, NP, NP+NS, NP+NS+IL, NP+NS+IL+TV over seeds."""
     from . import sweep
@@ -520,7 +529,7 @@ def ablate(
     runs = sweep.ablation_grid(list(variant or []), seed_list)
     variants = sorted({r.overrides["variant"] for r in runs}, key=lambda v: variant_names().index(v))
     _sweep_common(ctx, "ablate", env, runs, {"variants": variants, "seeds": seed_list}, sweep_dir, runs_dir,
-                  iterations, workers, dry_run, set_, llm, executor, ray_address)
+                  iterations, workers, dry_run, set_, llm, executor, ray_address, batch_seeds=batch_seeds)
 
 
 @app.command()
@@ -534,7 +543,7 @@ def sensitivity(
     iterations: Annotated[int | None, Positive(help="Iterations per run [default: the config's].")] = None,
     runs_dir: RunsDir = Path("runs"), sweep_dir: SweepDir = None, workers: Workers = 1, dry_run: DryRun = False,
     set_: SetOpt = None,
-    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None,
+    llm: SweepLLM = None, executor: Executor = "local", ray_address: RayAddress = None, batch_seeds: BatchSeeds = 1,
 ) -> None:
     """IHAC's sensitivity to p, r = α:(1-α), the λ decay, or teacher noise (paper appendix C)."""
     from . import sweep
@@ -544,7 +553,7 @@ def sensitivity(
     runs = sweep.sensitivity_grid(param, pairs, seed_list)
     _sweep_common(ctx, "sensitivity", env, runs, {"param": param, "values": [p for p, _ in pairs], "seeds": seed_list,
                                              "tag": [param]}, sweep_dir, runs_dir, iterations, workers, dry_run, set_, llm,
-                  executor, ray_address)
+                  executor, ray_address, batch_seeds=batch_seeds)
 
 
 @app.command("sweep")
@@ -557,6 +566,7 @@ def sweep_cmd(
     set_: SetOpt = None, executor: Executor = "local", ray_address: RayAddress = None,
     only: Annotated[list[str] | None, typer.Option("--only", help="Run only part of the grid: FIELD=V1,V2 "
                                                                   "(repeatable), e.g. env=TDK,RBK or seed=0-2.")] = None,
+    batch_seeds: BatchSeeds = 1,
 ) -> None:
     """Any grid of config fields, as a resumable sweep (cartesian product of the grid's lists)."""
     from . import sweep
@@ -565,7 +575,7 @@ def sweep_cmd(
     if only:
         runs = sweep.select(runs, only)
     _sweep_common(ctx, "sweep", None, runs, {"grid": name, "tag": [name]}, sweep_dir, runs_dir, None, workers, dry_run,
-                  set_, None, executor, ray_address, base=base)
+                  set_, None, executor, ray_address, base=base, batch_seeds=batch_seeds)
 
 
 # --- the LLM teacher -------------------------------------------------------------------

@@ -83,7 +83,7 @@ class RunState:
               algo: PPO | None = None) -> RunState:
         # The network first (it seeds torch), then the teacher, then the envs: this order is
         # part of what a seed means, so records made before stay reproducible.
-        algo = algo or PPO(cfg, _obs_shape(task), task.n_actions, task.max_steps)
+        algo = algo or PPO(cfg, obs_shape(task), task.n_actions, task.max_steps)
         teacher = make_teacher()
         envs = make_vector_env(task, cfg.num_envs)
         with env_calls():
@@ -96,7 +96,7 @@ class RunState:
     def restore(cls, cfg: TrainConfig, task: Task, run_dir: Path, make_teacher: TeacherFactory) -> RunState:
         """The state of the last checkpoint (a fresh start where none was written yet)."""
         run_dir = Path(run_dir)
-        algo = PPO(cfg, _obs_shape(task), task.n_actions, task.max_steps)
+        algo = PPO(cfg, obs_shape(task), task.n_actions, task.max_steps)
         rundir.remove_stale_temps(run_dir)  # a SIGKILL mid-write leaves its temp file behind
         path = run_dir / rundir.LATEST
         if not path.exists():
@@ -191,7 +191,7 @@ def _check_best(path: Path) -> None:
                         "resume without it (the final test then stands in for the best checkpoint's)") from None
 
 
-def _obs_shape(task: Task) -> tuple[int, ...]:
+def obs_shape(task: Task) -> tuple[int, ...]:
     probe = task.make_env()
     shape = probe.observation_space.shape
     probe.close()

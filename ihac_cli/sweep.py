@@ -153,22 +153,63 @@ def status(run_dir: Path) -> str:
     return "new"
 
 
-def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[str, str]:
+def _job(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> tuple[Any, Path, bool]:
+    """(config, run directory, resume?) of one run: a partial run continues as recorded (a run
+    begun by an older version keeps its behaviour), a new one gets its directory."""
     from .config import TrainConfig
+
+    run_dir = Path(sweep_dir) / name
+    resume = status(run_dir) == "partial"
+    if resume:
+        return rundir.load_run_config(run_dir), run_dir, True
+    cfg = TrainConfig.from_dict(cfg_dict).validate()
+    rundir.create_run_dir(Path(sweep_dir), name, cfg)
+    return cfg, run_dir, False
+
+
+def _failure(exc: Exception) -> str:
+    return f"failed: {exc.__class__.__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
+
+
+def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> list[tuple[str, str]]:
     from .trainer import train
 
     try:
-        run_dir = Path(sweep_dir) / name
-        resume = status(run_dir) == "partial"
-        if resume:  # continue as recorded: a run begun by an older version keeps its behaviour
-            cfg = rundir.load_run_config(run_dir)
-        else:
-            cfg = TrainConfig.from_dict(cfg_dict).validate()
-            rundir.create_run_dir(Path(sweep_dir), name, cfg)
+        cfg, run_dir, resume = _job(sweep_dir, name, cfg_dict)
         train(cfg, run_dir, resume=resume, progress=False)
-        return name, "finished"
+        return [(name, "finished")]
     except Exception as exc:  # report, keep going; the next invocation retries it
-        return name, f"failed: {exc.__class__.__name__}: {exc} | {traceback.format_exc(limit=2).splitlines()[-1]}"
+        return [(name, _failure(exc))]
+
+
+def _run_batch(sweep_dir: str, names: list[str], cfg_dicts: list[dict[str, Any]]) -> list[tuple[str, str]]:
+    """Seeds of one setting trained together (``batch.train_together``); a failure fails the
+    batch (each run keeps its last checkpoint: the next invocation resumes it)."""
+    from .batch import train_together
+
+    try:
+        train_together([_job(sweep_dir, n, c) for n, c in zip(names, cfg_dicts, strict=True)], progress=False)
+        return [(n, "finished") for n in names]
+    except Exception as exc:
+        return [(n, _failure(exc)) for n in names]
+
+
+def batches(todo: list, size: int) -> list[list]:
+    """The runs to do in groups of at most ``size`` that differ only in their seed (one
+    setting), in grid order; ``size`` 1: each run alone."""
+    groups: dict[str, list] = {}
+    for run, cfg in todo:
+        key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "seed"}, sort_keys=True, default=str)
+        groups.setdefault(key, []).append((run, cfg))
+    return [group[i:i + size] for group in groups.values() for i in range(0, len(group), size)]
+
+
+def _call(group: list) -> tuple[Any, tuple]:
+    """The job function and its arguments for a group of runs (``batches``)."""
+    if len(group) == 1:
+        run, cfg = group[0]
+        return _run_one, (run.name, cfg.to_dict())
+    return _run_batch, ([run.name for run, _ in group], [cfg.to_dict() for _, cfg in group])
 
 
 def shipped_grids() -> dict[str, Path]:
@@ -233,7 +274,7 @@ def select(runs: list[SweepRun], only: list[str]) -> list[SweepRun]:
     return runs
 
 
-def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[str, str]:
+def _run_on_ray(sweep_dir: Path, groups: list, address: str | None, echo) -> dict[str, str]:
     try:
         import ray
     except ImportError:
@@ -248,22 +289,27 @@ def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[
         except (ConnectionError, RuntimeError, ValueError) as exc:
             raise UserError(f"cannot reach the Ray cluster at {address or 'a new local instance'}: {exc}; "
                             "check --ray-address") from None
-    # Each run asks for the CPUs it trains on (torch_threads, 1 by default); the run writes its
-    # own directory (on a multi-machine cluster the sweep directory must be on shared storage).
-    remote = ray.remote(max_retries=0)(_run_one)
-    pending = {remote.options(num_cpus=cfg.torch_threads).remote(str(sweep_dir), run.name, cfg.to_dict()): run.name
-               for run, cfg in todo}
+    # Each job (a run, or a batch of seeds) asks for the CPUs it trains on (torch_threads, 1 by
+    # default); each run writes its own directory (on a multi-machine cluster the sweep
+    # directory must be on shared storage).
+    pending = {}
+    for group in groups:
+        fn, args = _call(group)
+        ref = ray.remote(max_retries=0)(fn).options(num_cpus=group[0][1].torch_threads).remote(str(sweep_dir), *args)
+        pending[ref] = [run.name for run, _ in group]
     outcome = {}
     try:
         while pending:
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
-                name = pending.pop(ref)
+                names = pending.pop(ref)
                 try:
-                    outcome[name] = ray.get(ref)[1]
+                    results = ray.get(ref)
                 except Exception as exc:  # a worker died: reported, retried next time
-                    outcome[name] = f"failed: {exc.__class__.__name__}"
-                echo(f"  {name}: {outcome[name]}")
+                    results = [(name, f"failed: {exc.__class__.__name__}") for name in names]
+                for name, result in results:
+                    outcome[name] = result
+                    echo(f"  {name}: {result}")
     finally:
         if started:
             ray.shutdown()
@@ -271,27 +317,34 @@ def _run_on_ray(sweep_dir: Path, todo: list, address: str | None, echo) -> dict[
 
 
 def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int, echo=print,
-              executor: str = "local", ray_address: str | None = None) -> dict[str, str]:
+              executor: str = "local", ray_address: str | None = None, batch_seeds: int = 1) -> dict[str, str]:
+    """Run what is not finished, ``workers`` jobs at a time; a job is one run, or with
+    ``batch_seeds`` > 1 up to that many seeds of one setting trained together in one process."""
     todo = [(r, c) for r, c in zip(runs, configs) if status(Path(sweep_dir) / r.name) != "finished"]
     outcome = {r.name: "skipped (finished)" for r in runs if status(Path(sweep_dir) / r.name) == "finished"}
+    groups = batches(todo, batch_seeds)
     where = "Ray" if executor == "ray" else f"{workers} worker(s)"
-    echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run on {where}")
+    jobs = f" in {len(groups)} batches of seeds" if batch_seeds > 1 and todo else ""
+    echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run{jobs} on {where}")
     if executor == "ray":
         if todo:  # nothing to run: no cluster to start
-            outcome.update(_run_on_ray(Path(sweep_dir), todo, ray_address, echo))
+            outcome.update(_run_on_ray(Path(sweep_dir), groups, ray_address, echo))
         return outcome
     if executor != "local":
         raise UserError(f"unknown --executor {executor!r}; valid: local, ray")
-    if workers <= 1:
-        for run, cfg in todo:
-            name, result = _run_one(str(sweep_dir), run.name, cfg.to_dict())
+
+    def record(results: list[tuple[str, str]]) -> None:
+        for name, result in results:
             outcome[name] = result
             echo(f"  {name}: {result}")
+
+    if workers <= 1:
+        for group in groups:
+            fn, args = _call(group)
+            record(fn(str(sweep_dir), *args))
         return outcome
     with ProcessPoolExecutor(workers) as pool:
-        futures = [pool.submit(_run_one, str(sweep_dir), run.name, cfg.to_dict()) for run, cfg in todo]
+        futures = [pool.submit(fn, str(sweep_dir), *args) for fn, args in map(_call, groups)]
         for fut in as_completed(futures):
-            name, result = fut.result()
-            outcome[name] = result
-            echo(f"  {name}: {result}")
+            record(fut.result())
     return outcome

@@ -8,7 +8,7 @@ state and how it saves and resumes in ``runstate.py``.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -26,6 +26,7 @@ from rich.progress import (
 )
 
 from . import rundir
+from .algos.ppo import Rollout, run_alone
 from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task
@@ -79,11 +80,17 @@ def _resumable(run_dir: Path) -> Iterator[None]:
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
     """Run (or continue) training in ``run_dir``, as its only writer; returns result.json's contents."""
-    with rundir.exclusive(run_dir):
-        return _train(cfg, Path(run_dir), resume, progress)
+    with rundir.exclusive(run_dir), _progress_bar(progress) as bar:
+        return run_alone(training(cfg, Path(run_dir), resume, bar))
 
 
-def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dict[str, Any]:
+def training(cfg: TrainConfig, run_dir: Path, resume: bool, bar: Progress,
+             clock: Callable[[], float] = time.perf_counter) -> Rollout:
+    """The whole run as a generator of its rollouts' action requests (``PPO.rollout``),
+    returning result.json's contents: ``train`` answers them with the run's own network,
+    ``batch.train_together`` several runs' with one stacked forward. The caller holds the run
+    directory (``rundir.exclusive``). ``clock`` times the run's iterations: a batch's gives
+    each run its own share of the process's time."""
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     method, eval_columns = cfg.method_plugin, [*EVAL_COLUMNS, *task.outcomes]
     torch.set_num_threads(cfg.torch_threads)
@@ -97,14 +104,13 @@ def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dic
         run = (RunState.restore if resume else RunState.start)(cfg, task, Path(run_dir), lambda: make_teacher(cfg, task))
     prog, teacher = run.progress, run.teacher
     scalars = _scalars(cfg, run_dir, prog, resume)
-    bar = _progress_bar(progress)
     bar_task = bar.add_task(f"{cfg.env} {cfg.method} seed {cfg.seed}", total=cfg.iterations, completed=prog.iteration,
                             status="")
-    with bar, _resumable(run_dir):
+    with _resumable(run_dir):
         while prog.iteration < cfg.iterations:
-            start, it = time.perf_counter(), prog.iteration
+            start, it = clock(), prog.iteration
             phase, lam, ks = method.phase(cfg, it), method.sampling_lambda(cfg, it), method.distill_coef(cfg, it)
-            stats = method.collect(run.algo, run.envs, run.rollout, teacher, cfg, it, prog.memory)
+            stats = yield from method.collect(run.algo, run.envs, run.rollout, teacher, cfg, it, prog.memory)
             losses = method.update(run.algo, run.rollout, cfg, it, prog.memory)
             if not all(bool(torch.isfinite(p).all()) for p in run.algo.net.parameters()):
                 raise UserError(f"training diverged in iteration {it + 1}: the network's weights became NaN or "
@@ -114,7 +120,7 @@ def _train(cfg: TrainConfig, run_dir: Path, resume: bool, progress: bool) -> dic
             led = teacher.source.ledger.close_iteration() if teacher is not None else Ledger().totals()
             if teacher is not None:
                 prog.ledger = teacher.source.ledger.totals()
-            dt = time.perf_counter() - start
+            dt = clock() - start
             summary = stats.summary()
             prog.iteration, prog.env_steps = prog.iteration + 1, prog.env_steps + stats.steps
             prog.episodes, prog.elapsed = prog.episodes + summary["episodes"], prog.elapsed + dt

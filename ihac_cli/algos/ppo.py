@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Generator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
@@ -45,6 +46,32 @@ def mixture_weight(old_logp: torch.Tensor, behaviour_logp: torch.Tensor) -> torc
     Advantages and value targets stay those of μ's trajectories, uncorrected."""
     log_w = old_logp - behaviour_logp
     return log_w.clamp(max=0.0).exp() if bool((log_w != 0).any()) else None
+
+
+class ActRequest(NamedTuple):
+    """A rollout's request for one step's actions: ``algo.act(obs, llm_probs, lam)``.
+    ``first``: the rollout's first step; the network may have changed since the last request
+    (a rollout never trains it)."""
+
+    algo: PPO
+    obs: np.ndarray
+    llm_probs: torch.Tensor | None
+    lam: float | torch.Tensor
+    first: bool = False
+
+
+#: A generator that yields ``ActRequest``s, is sent ``PPO.act``'s answers and returns its result.
+Rollout = Generator[ActRequest, tuple, Any]
+
+
+def run_alone(steps: Rollout) -> Any:
+    """Drive a rollout (or a whole training run) answering each request with its own network."""
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(request.algo.act(request.obs, request.llm_probs, request.lam))
+    except StopIteration as done:
+        return done.value
 
 
 @dataclass
@@ -125,12 +152,20 @@ class PPO:
 
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0, teacher_acts: Any = None) -> EpisodeStats:
-        """Step the envs until the iteration's steps or episodes are in. ``teacher_acts``, a
-        function of the rollout state giving a bool per env, hands those envs' steps to the
+        """``rollout``, its actions from this network alone."""
+        return run_alone(self.rollout(envs, state, teacher, lam, teacher_acts))
+
+    def rollout(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
+                lam: float = 0.0, teacher_acts: Any = None) -> Rollout:
+        """Step the envs until the iteration's steps or episodes are in; returns their
+        ``EpisodeStats``. A generator: for each step's actions it yields an ``ActRequest`` and
+        is sent ``act``'s answer, so that a driver may answer several seeds' requests with one
+        stacked forward (``algos/stacked.py``) or each alone (``run_alone``). ``teacher_acts``,
+        a function of the rollout state giving a bool per env, hands those envs' steps to the
         teacher alone (asked only for them) and the rest to the student; otherwise actions come
         from the mixture with ``lam``."""
         if teacher_acts is not None:
-            return self._collect_handing_over(envs, state, teacher, teacher_acts)
+            return (yield from self._rollout_handing_over(envs, state, teacher, teacher_acts))
         cfg, buf = self.cfg, self.buffer
         buf.reset()
         stats = EpisodeStats()
@@ -141,7 +176,7 @@ class PPO:
             llm = torch.from_numpy(self._ask_teacher(teacher, state)) if teacher is not None else None
             if with_next and prev_open is not None:
                 buf.next_llm_probs[buf.size - 1][prev_open] = llm[prev_open]
-            actions, logprobs, behaviour, values, enc = self.act(state.obs, llm, lam)
+            actions, logprobs, behaviour, values, enc = yield ActRequest(self, state.obs, llm, lam, buf.size == 0)
             with env_calls():
                 next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)
@@ -173,9 +208,9 @@ class PPO:
         buf.compute_returns_and_advantages(last_values, cfg.gamma, cfg.gae_lambda)
         return stats
 
-    def _collect_handing_over(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any,
-                              teacher_acts: Any) -> EpisodeStats:
-        """``collect`` where each step is either the teacher's or the student's, per env."""
+    def _rollout_handing_over(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any,
+                              teacher_acts: Any) -> Rollout:
+        """``rollout`` where each step is either the teacher's or the student's, per env."""
         cfg, buf = self.cfg, self.buffer
         buf.reset()
         stats = EpisodeStats()
@@ -188,7 +223,7 @@ class PPO:
                 probs = np.full((cfg.num_envs, n_actions), 1.0 / n_actions, np.float32)
                 probs[acting] = teacher.batch(state.obs[acting])
                 llm, lam = torch.from_numpy(probs), torch.from_numpy(acting.astype(np.float32))[:, None]
-            actions, logprobs, behaviour, values, enc = self.act(state.obs, llm, lam)
+            actions, logprobs, behaviour, values, enc = yield ActRequest(self, state.obs, llm, lam, buf.size == 0)
             with env_calls():
                 next_obs, rewards, terminated, truncated, infos = envs.step(actions.numpy())
             rewards = rewards.astype(np.float32)

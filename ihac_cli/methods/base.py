@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar
 
 if TYPE_CHECKING:
-    from ..algos.ppo import PPO, EpisodeStats, RolloutState
+    from ..algos.ppo import PPO, Rollout, RolloutState
     from ..config import TrainConfig
 
 
@@ -116,10 +116,12 @@ class Method:
         return cfg.switches.llm and (cfg.switches.il == "off" or iteration < self.il_iterations(cfg))
 
     def collect(self, algo: PPO, envs: Any, state: RolloutState, teacher: Any, cfg: TrainConfig,
-                iteration: int, memory: dict[str, Any]) -> EpisodeStats:
-        """One rollout; ``memory`` is the method's own state, saved with every checkpoint."""
+                iteration: int, memory: dict[str, Any]) -> Rollout:
+        """One rollout, ``stats = yield from algo.rollout(...)``, returning its ``EpisodeStats``
+        (a generator, so that the trainer can act for several seeds at once); ``memory`` is the
+        method's own state, saved with every checkpoint."""
         guide = teacher if self.asks_teacher(cfg, iteration) else None
-        return algo.collect(envs, state, guide, self.sampling_lambda(cfg, iteration))
+        return (yield from algo.rollout(envs, state, guide, self.sampling_lambda(cfg, iteration)))
 
     def update(self, algo: PPO, state: RolloutState, cfg: TrainConfig, iteration: int,
                memory: dict[str, Any]) -> dict[str, float]:

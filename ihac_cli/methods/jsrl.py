@@ -48,7 +48,7 @@ class JSRL(Method):
                 memory: dict[str, Any]) -> Any:
         h = self.horizon(memory, algo.buffer.capacity)
         memory["h"] = h
-        stats = algo.collect(envs, state, teacher, teacher_acts=lambda s: s.ep_length < h)
+        stats = yield from algo.rollout(envs, state, teacher, teacher_acts=lambda s: s.ep_length < h)
         summary = stats.summary()
         if "h0" not in memory:  # the teacher played every step: its horizon
             memory.update(h0=max(stats.lengths or [algo.buffer.size]), stage=0, best=None, recent=[])

@@ -1,0 +1,115 @@
+"""Several seeds of one setting trained together in one process (``--batch-seeds K``).
+
+Each seed is its own run exactly as ``trainer.train`` makes it: its own run directory,
+network, Adam state, minibatch order, envs and episode boundaries, teacher and ledger, its
+checkpoints, resume and final test. The seeds' training loops (``trainer.training``, a
+generator of action requests) advance in turn; whenever every unfinished seed waits for a
+step's actions, one stacked forward answers them all (``algos/stacked.py``). Their updates,
+evaluations and checkpoints run one seed at a time, as alone.
+
+Each run's ``train_time_s`` is its share of the process's time: its own work plus an equal
+part of each stacked forward it took part in, so the runs' times add up to the batch's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+from . import rundir
+from .algos.stacked import StackedActor, stackable
+from .config import TrainConfig
+from .envs import get_task
+from .envs.encoders import make_encoder
+from .errors import UserError
+from .runstate import obs_shape
+from .trainer import _progress_bar, training
+
+
+class _ShareClock:
+    """A run's time: the wall time while its loop runs, plus the shares added to it."""
+
+    def __init__(self) -> None:
+        self.total, self.since = 0.0, None
+
+    def __call__(self) -> float:
+        return self.total + (time.perf_counter() - self.since if self.since is not None else 0.0)
+
+    def run(self) -> None:
+        self.since = time.perf_counter()
+
+    def pause(self) -> None:
+        self.total, self.since = self(), None
+
+
+def check_one_setting(cfgs: list[TrainConfig]) -> None:
+    """The runs of a batch must differ in their seed alone (one network shape, one method)."""
+    first = dataclasses.replace(cfgs[0], seed=0)
+    for cfg in cfgs[1:]:
+        if dataclasses.replace(cfg, seed=0) != first:
+            differ = [f.name for f in dataclasses.fields(cfg) if f.name != "seed"
+                      and getattr(cfg, f.name) != getattr(cfgs[0], f.name)]
+            raise UserError(f"--batch-seeds trains seeds of one setting together, but these runs also differ in "
+                            f"{', '.join(differ)}; batch only runs whose configs differ in the seed")
+    if len({cfg.seed for cfg in cfgs}) < len(cfgs):
+        raise UserError("--batch-seeds: two runs of the batch have the same seed")
+
+
+def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = True) -> list[dict[str, Any]]:
+    """Train (or resume: the job's flag) each (config, run directory) job, the seeds of one
+    setting, together; returns their result.json contents in order."""
+    check_one_setting([cfg for cfg, _, _ in jobs])
+    check_batchable(jobs[0][0])
+    actor, clocks = StackedActor(), [_ShareClock() for _ in jobs]
+    results: list[dict[str, Any] | None] = [None] * len(jobs)
+    with ExitStack() as stack:
+        for _, run_dir, _ in jobs:
+            stack.enter_context(rundir.exclusive(run_dir))
+        bar = stack.enter_context(_progress_bar(progress))
+        loops = [training(cfg, Path(run_dir), resume, bar, clock)
+                 for (cfg, run_dir, resume), clock in zip(jobs, clocks, strict=True)]
+        try:
+            waiting = {}
+            for i in range(len(loops)):
+                request = _advance(loops, clocks, results, i, None)
+                if request is not None:
+                    waiting[i] = request
+            while waiting:
+                order = sorted(waiting)
+                start = time.perf_counter()
+                answers = actor.act([waiting[i] for i in order])
+                share = (time.perf_counter() - start) / len(order)
+                for i, answer in zip(order, answers, strict=True):
+                    clocks[i].total += share
+                    request = _advance(loops, clocks, results, i, answer)
+                    if request is None:
+                        del waiting[i]
+                    else:
+                        waiting[i] = request
+        finally:
+            for loop in loops:
+                loop.close()
+    return results
+
+
+def _advance(loops: list, clocks: list[_ShareClock], results: list, i: int, answer: Any) -> Any:
+    """Run seed i's loop to its next action request (None once it has finished)."""
+    clocks[i].run()
+    try:
+        return loops[i].send(answer) if answer is not None else next(loops[i])
+    except StopIteration as done:
+        results[i] = done.value
+        return None
+    finally:
+        clocks[i].pause()
+
+
+def check_batchable(cfg: TrainConfig) -> None:
+    """A setting whose network cannot act stacked is refused before any run starts."""
+    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
+    if not stackable(make_encoder(cfg.encoder, obs_shape(task))):
+        raise UserError(f"--batch-seeds cannot stack {cfg.env}'s network: its encoder ({cfg.encoder}) has weights of "
+                        "its own; train these seeds one per process (leave out --batch-seeds)")

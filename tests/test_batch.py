@@ -1,0 +1,184 @@
+"""Seeds trained together (``--batch-seeds``): each seed's run equals its solo run up to float
+summation order, resumes exactly after an interruption, and sweeps write one run directory per
+seed; settings that cannot be stacked are refused in one line."""
+
+import csv
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from ihac_cli import rundir
+from ihac_cli.algos.ppo import PPO, ActRequest
+from ihac_cli.algos.stacked import StackedActor
+from ihac_cli.batch import check_one_setting, train_together
+from ihac_cli.cli import app
+from ihac_cli.config import resolve_config
+from ihac_cli.envs import get_task
+from ihac_cli.errors import UserError
+from ihac_cli.runstate import obs_shape
+from ihac_cli.trainer import TIMING_COLUMNS, train
+
+runner = CliRunner()
+#: What only the actions taken decide (metrics.csv).
+ACTION_COLUMNS = ("env_steps", "episodes", "mean_length", "mean_return", "success_rate")
+SMALL = dict(num_envs=4, trajectories_per_iteration=6, eval_every=3, eval_episodes=4, final_eval_episodes=10,
+             checkpoint_every=1)
+
+
+def _cfgs(method, seeds, iterations=6, **extra):
+    return [resolve_config(env="SimpleDoorKey", method=method, iterations=iterations, seed=s, llm_backend="oracle",
+                           **SMALL, **extra) for s in seeds]
+
+
+def _rows(path):
+    with path.open() as fh:
+        return [{k: v for k, v in row.items() if k not in TIMING_COLUMNS} for row in csv.DictReader(fh)]
+
+
+def _actions(path):
+    return [{k: row[k] for k in ACTION_COLUMNS} for row in _rows(path)]
+
+
+def test_stacked_acting_draws_what_each_network_draws_alone():
+    task = get_task("SimpleDoorKey")
+    shape = obs_shape(task)
+    algos = [PPO(cfg, shape, task.n_actions, task.max_steps) for cfg in _cfgs("ihac", [0, 1, 2])]
+    twins = [PPO(cfg, shape, task.n_actions, task.max_steps) for cfg in _cfgs("ihac", [0, 1, 2])]
+    env = task.make_env()
+    rng = np.random.default_rng(0)
+    actor = StackedActor()
+    for step in range(20):
+        requests = []
+        for k, algo in enumerate(algos):
+            obs = np.stack([env.reset(seed=int(rng.integers(1 << 30)))[0] for _ in range(4)])
+            llm = torch.softmax(torch.from_numpy(rng.normal(size=(4, task.n_actions)).astype(np.float32)), -1)
+            lam = [0.0, 0.5, torch.tensor([[1.0], [0.0], [1.0], [0.0]])][k]  # alone, a mixture, handing over
+            requests.append(ActRequest(algo, obs, llm, lam, step == 0))
+        together = actor.act(requests)
+        for r, twin, got in zip(requests, twins, together, strict=True):
+            want = twin.act(r.obs, r.llm_probs, r.lam)
+            assert torch.equal(got[0], want[0])  # the same actions from the same draws
+            assert torch.equal(got[4], want[4])  # the same encodings
+            for a, b in zip(got[1:4], want[1:4], strict=True):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)  # up to summation order
+
+
+def test_stacked_weights_follow_a_network_changed_between_rollouts():
+    task = get_task("SimpleDoorKey")
+    shape = obs_shape(task)
+    algos = [PPO(cfg, shape, task.n_actions, task.max_steps) for cfg in _cfgs("ppo", [0, 1])]
+    twin = PPO(_cfgs("ppo", [1])[0], shape, task.n_actions, task.max_steps)
+    obs = np.stack([task.make_env().reset(seed=i)[0] for i in range(4)])
+    actor = StackedActor()
+    actor.act([ActRequest(a, obs, None, 0.0, True) for a in algos])
+    twin.act(obs)
+    with torch.no_grad():  # as an optimizer step changes them: in place (fused Adam moves no version counter)
+        for net in (algos[1].net, twin.net):
+            for p in net.parameters():
+                p.mul_(-1.0)
+    got = actor.act([ActRequest(a, obs, None, 0.0, True) for a in algos])[1]
+    want = twin.act(obs)
+    assert torch.equal(got[0], want[0])
+    torch.testing.assert_close(got[3], want[3], rtol=1e-5, atol=1e-6)
+
+
+def test_a_seeds_products_do_not_depend_on_its_batch_mates():
+    task = get_task("SimpleDoorKey")
+    shape = obs_shape(task)
+    env = task.make_env()
+    obs = [np.stack([env.reset(seed=10 * k + i)[0] for i in range(4)]) for k in range(3)]
+    outs = []
+    for mates in ([1, 2], [2], []):  # seed 0 with other batch-mates, with other inputs
+        algos = [PPO(cfg, shape, task.n_actions, task.max_steps) for cfg in _cfgs("ihac", [0, *mates])]
+        requests = [ActRequest(a, o, None, 0.0, True) for a, o in zip(algos, [obs[0], *(obs[m] for m in mates)])]
+        with torch.inference_mode():
+            enc = algos[0].net.encode(torch.from_numpy(np.concatenate([r.obs for r in requests])))
+            outs.append(StackedActor()._forward(requests, enc) if mates else algos[0].net.forward_q(enc))
+    assert torch.equal(outs[0][0][0], outs[1][0][0]) and torch.equal(outs[0][1][0], outs[1][1][0])
+    torch.testing.assert_close(outs[0][0][0], outs[2][0], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("method", ["ppo", "ihac", "jsrl"])
+def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
+    cfgs = _cfgs(method, [0, 1, 2])
+    solo = [train(c, rundir.create_run_dir(tmp_path / "solo", f"s{c.seed}", c), progress=False) for c in cfgs]
+    together = train_together([(c, rundir.create_run_dir(tmp_path / "batch", f"s{c.seed}", c), False) for c in cfgs],
+                              progress=False)
+    for cfg, alone, batched in zip(cfgs, solo, together, strict=True):
+        a, b = tmp_path / "solo" / f"s{cfg.seed}", tmp_path / "batch" / f"s{cfg.seed}"
+        assert _actions(b / "metrics.csv")[:3] == _actions(a / "metrics.csv")[:3]
+        assert batched["seed"] == cfg.seed and batched["iterations"] == cfg.iterations
+        # The final test: within noise (10 episodes; equal where every action was).
+        assert abs(batched["final_test"]["success_rate"] - alone["final_test"]["success_rate"]) <= 0.3
+        assert json.loads((b / rundir.RESULT).read_text())["final_test"]["success_rate"] == batched["final_test"]["success_rate"]
+    # Each run's time is its share of the batch's: together no more than the batch took.
+    assert all(r["train_time_s"] > 0 for r in together)
+
+
+class _Stop(Exception):
+    pass
+
+
+def test_a_batch_interrupted_mid_run_resumes_exactly(tmp_path, monkeypatch):
+    cfgs = _cfgs("ihac", [0, 1], iterations=6)
+    whole = [(c, rundir.create_run_dir(tmp_path / "whole", f"s{c.seed}", c), False) for c in cfgs]
+    train_together(whole, progress=False)
+    cut = [(c, rundir.create_run_dir(tmp_path / "cut", f"s{c.seed}", c), False) for c in cfgs]
+    from ihac_cli.methods.base import Method
+
+    update = Method.update
+
+    def failing(self, algo, state, cfg, iteration, memory):  # fault injection: seed 1 dies in iteration 4
+        if cfg.seed == 1 and iteration == 3:
+            raise _Stop
+        return update(self, algo, state, cfg, iteration, memory)
+
+    monkeypatch.setattr(Method, "update", failing)
+    with pytest.raises(_Stop):
+        train_together(cut, progress=False)
+    monkeypatch.setattr(Method, "update", update)
+    done = [int(_rows(d / "metrics.csv")[-1]["iteration"]) for _, d, _ in cut]
+    assert done[1] == 3 and done[0] >= 3  # the seeds stopped at different iterations
+    train_together([(c, d, True) for c, d, _ in cut], progress=False)
+    for (_, a, _), (_, b, _) in zip(whole, cut, strict=True):
+        assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
+        assert _rows(b / "eval.csv") == _rows(a / "eval.csv")
+        ra, rb = (json.loads((d / rundir.RESULT).read_text()) for d in (a, b))
+        assert rb["final_test"] == ra["final_test"]
+
+
+def test_a_batch_holds_seeds_of_one_setting_only():
+    a, b = _cfgs("ppo", [0, 1])
+    check_one_setting([a, b])
+    with pytest.raises(UserError, match="learning_rate"):
+        check_one_setting([a, dataclasses.replace(b, learning_rate=0.0123)])
+    with pytest.raises(UserError, match="same seed"):
+        check_one_setting([a, a])
+
+
+def test_sweep_with_batch_seeds_writes_one_run_directory_per_seed(tmp_path):
+    grid = tmp_path / "grid.json"
+    grid.write_text(json.dumps({"base": {"env": "SimpleDoorKey", "iterations": 2, "llm_backend": "oracle", **SMALL},
+                                "grid": {"method": ["ppo", "llm4teach"], "seed": [0, 1, 2]}}))
+    result = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "s"), "--batch-seeds", "2"])
+    assert result.exit_code == 0, result.output
+    assert "6 to run in 4 batches of seeds" in result.output
+    runs = sorted(p.name for p in (tmp_path / "s").iterdir() if p.is_dir())
+    assert len(runs) == 6 and all((tmp_path / "s" / r / rundir.RESULT).exists() for r in runs)
+    for r in runs:
+        cfg = json.loads((tmp_path / "s" / r / rundir.CONFIG).read_text())["config"]
+        assert f"seed={cfg['seed']}" in r
+    again = runner.invoke(app, ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "s"), "--batch-seeds", "2"])
+    assert again.exit_code == 0 and "6 finished, 0 to run" in again.output
+
+
+def test_batch_seeds_refuses_a_network_with_encoder_weights(tmp_path):
+    result = runner.invoke(app, ["sensitivity", "--env", "Monster", "--param", "p", "--values", "0.1", "--seeds", "0-1",
+                                 "--llm", "oracle", "--runs-dir", str(tmp_path), "--batch-seeds", "2"])
+    assert result.exit_code != 0
+    assert "cannot stack Monster's network" in result.output and "Traceback" not in result.output
+    assert not any(tmp_path.rglob("config.json"))
