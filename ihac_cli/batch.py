@@ -56,15 +56,30 @@ def check_one_setting(cfgs: list[TrainConfig]) -> None:
                             f"{', '.join(differ)}; batch only runs whose configs differ in the seed")
     if len({cfg.seed for cfg in cfgs}) < len(cfgs):
         raise UserError("--batch-seeds: two runs of the batch have the same seed")
+    if cfgs[0].torch_threads != 1:
+        # At more threads the batched products' rounding depends on how many seeds they hold.
+        raise UserError(f"--batch-seeds trains on one thread per batch (torch_threads = {cfgs[0].torch_threads}); "
+                        "leave torch_threads at 1, or train these seeds alone")
+
+
+class BatchFailure(Exception):
+    """Some seeds of a batch failed; the others trained to their end."""
+
+    def __init__(self, failures: dict[int, Exception], results: list[dict[str, Any] | None]):
+        self.failures, self.results = failures, results
+        super().__init__("; ".join(f"{exc.__class__.__name__}: {exc}" for exc in failures.values()))
 
 
 def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = True) -> list[dict[str, Any]]:
     """Train (or resume: the job's flag) each (config, run directory) job, the seeds of one
-    setting, together; returns their result.json contents in order."""
+    setting, together; returns their result.json contents in order. A seed that fails stops
+    alone (its last checkpoint stays, to resume); the others go on, then ``BatchFailure``
+    names what failed."""
     check_one_setting([cfg for cfg, _, _ in jobs])
     check_batchable(jobs[0][0])
     actor, clocks = StackedActor(), [_ShareClock() for _ in jobs]
     results: list[dict[str, Any] | None] = [None] * len(jobs)
+    failures: dict[int, Exception] = {}
     with ExitStack() as stack:
         for _, run_dir, _ in jobs:
             stack.enter_context(rundir.exclusive(run_dir))
@@ -74,7 +89,7 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
         try:
             waiting = {}
             for i in range(len(loops)):
-                request = _advance(loops, clocks, results, i, None)
+                request = _advance(loops, clocks, results, failures, i, None)
                 if request is not None:
                     waiting[i] = request
             while waiting:
@@ -84,7 +99,7 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
                 share = (time.perf_counter() - start) / len(order)
                 for i, answer in zip(order, answers, strict=True):
                     clocks[i].total += share
-                    request = _advance(loops, clocks, results, i, answer)
+                    request = _advance(loops, clocks, results, failures, i, answer)
                     if request is None:
                         del waiting[i]
                     else:
@@ -92,23 +107,30 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
         finally:
             for loop in loops:
                 loop.close()
+    if failures:
+        raise BatchFailure(failures, results)
     return results
 
 
-def _advance(loops: list, clocks: list[_ShareClock], results: list, i: int, answer: Any) -> Any:
-    """Run seed i's loop to its next action request (None once it has finished)."""
+def _advance(loops: list, clocks: list[_ShareClock], results: list, failures: dict[int, Exception], i: int,
+             answer: Any) -> Any:
+    """Run seed i's loop to its next action request (None once it has finished or failed)."""
     clocks[i].run()
     try:
         return loops[i].send(answer) if answer is not None else next(loops[i])
     except StopIteration as done:
         results[i] = done.value
         return None
+    except Exception as exc:  # this seed's run stops here; its batch-mates go on
+        failures[i] = exc
+        return None
     finally:
         clocks[i].pause()
 
 
 def check_batchable(cfg: TrainConfig) -> None:
-    """A setting whose network cannot act stacked is refused before any run starts."""
+    """A setting that cannot train batched is refused before any run starts."""
+    check_one_setting([cfg])
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
     if not stackable(make_encoder(cfg.encoder, obs_shape(task))):
         raise UserError(f"--batch-seeds cannot stack {cfg.env}'s network: its encoder ({cfg.encoder}) has weights of "

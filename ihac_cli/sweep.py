@@ -183,22 +183,28 @@ def _run_one(sweep_dir: str, name: str, cfg_dict: dict[str, Any]) -> list[tuple[
 
 
 def _run_batch(sweep_dir: str, names: list[str], cfg_dicts: list[dict[str, Any]]) -> list[tuple[str, str]]:
-    """Seeds of one setting trained together (``batch.train_together``); a failure fails the
-    batch (each run keeps its last checkpoint: the next invocation resumes it)."""
-    from .batch import train_together
+    """Seeds of one setting trained together (``batch.train_together``). A seed that fails
+    keeps its last checkpoint (the next invocation resumes it) and its batch-mates go on."""
+    from .batch import BatchFailure, train_together
 
     try:
         train_together([_job(sweep_dir, n, c) for n, c in zip(names, cfg_dicts, strict=True)], progress=False)
         return [(n, "finished") for n in names]
+    except BatchFailure as failed:  # the others trained to their end
+        return [(n, f"failed: {failed.failures[i].__class__.__name__}: {failed.failures[i]}" if i in failed.failures
+                 else "finished") for i, n in enumerate(names)]
     except Exception as exc:
         return [(n, _failure(exc)) for n in names]
 
 
-def batches(todo: list, size: int) -> list[list]:
+def batches(sweep_dir: Path, todo: list, size: int) -> list[list]:
     """The runs to do in groups of at most ``size`` that differ only in their seed (one
-    setting), in grid order; ``size`` 1: each run alone."""
+    setting), in grid order; ``size`` 1: each run alone. A partial run is grouped by the
+    config it recorded, the one it resumes with."""
     groups: dict[str, list] = {}
     for run, cfg in todo:
+        if size > 1 and status(Path(sweep_dir) / run.name) == "partial":
+            cfg = rundir.load_run_config(Path(sweep_dir) / run.name)
         key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "seed"}, sort_keys=True, default=str)
         groups.setdefault(key, []).append((run, cfg))
     return [group[i:i + size] for group in groups.values() for i in range(0, len(group), size)]
@@ -322,7 +328,7 @@ def run_sweep(sweep_dir: Path, runs: list[SweepRun], configs: list, workers: int
     ``batch_seeds`` > 1 up to that many seeds of one setting trained together in one process."""
     todo = [(r, c) for r, c in zip(runs, configs) if status(Path(sweep_dir) / r.name) != "finished"]
     outcome = {r.name: "skipped (finished)" for r in runs if status(Path(sweep_dir) / r.name) == "finished"}
-    groups = batches(todo, batch_seeds)
+    groups = batches(Path(sweep_dir), todo, batch_seeds)
     where = "Ray" if executor == "ray" else f"{workers} worker(s)"
     jobs = f" in {len(groups)} batches of seeds" if batch_seeds > 1 and todo else ""
     echo(f"{len(runs)} runs in {sweep_dir}: {len(runs) - len(todo)} finished, {len(todo)} to run{jobs} on {where}")

@@ -26,7 +26,8 @@ from rich.progress import (
 )
 
 from . import rundir
-from .algos.ppo import Rollout, run_alone
+from .algos.ppo import Rollout
+from .algos.stacked import run_alone
 from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task

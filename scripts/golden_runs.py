@@ -2,6 +2,7 @@
 
     python scripts/golden_runs.py record DIR          # run the matrix into DIR
     python scripts/golden_runs.py compare OLD NEW     # the records, bit for bit (timings dropped)
+    python scripts/golden_runs.py actions OLD NEW     # only what the actions decide (a change in float rounding)
 
 Record before a change and after it, on the same machine: floats differ across CPU kinds, so
 these records are never committed as expected values. What is compared: metrics.csv and eval.csv
@@ -80,6 +81,29 @@ def _common(x: dict, other: dict) -> dict:
             for k, v in x.items() if k in other}
 
 
+#: metrics.csv's columns that only the actions taken decide.
+ACTIONS = ("iteration", "env_steps", "episodes", "iter_episodes", "mean_length", "mean_return", "success_rate")
+
+
+def same_actions(old: Path, new: Path) -> int:
+    """Whether every run took the same actions in both records: its metrics.csv rows, episode
+    counts, lengths, returns and successes equal row for row."""
+    bad = compared = 0
+    for name, _ in MATRIX:
+        a, b = old / name, new / name
+        if not a.exists():
+            print(f"not in {old}: {name}")
+            continue
+        compared += 1
+        x, y = ([{k: r[k] for k in ACTIONS} for r in _rows(d / "metrics.csv")] for d in (a, b))
+        if x != y:
+            bad += 1
+            first = next((i for i, (u, v) in enumerate(zip(x, y)) if u != v), min(len(x), len(y)))
+            print(f"DIFFERS {name}: actions from iteration {first + 1} of {len(x)}")
+    print(f"{compared} runs compared, {bad} took other actions")
+    return 1 if bad else 0
+
+
 def compare(old: Path, new: Path) -> int:
     bad = compared = 0
     for name, _ in MATRIX:
@@ -109,5 +133,7 @@ if __name__ == "__main__":
         record(Path(sys.argv[2]))
     elif len(sys.argv) == 4 and sys.argv[1] == "compare":
         sys.exit(compare(Path(sys.argv[2]), Path(sys.argv[3])))
+    elif len(sys.argv) == 4 and sys.argv[1] == "actions":
+        sys.exit(same_actions(Path(sys.argv[2]), Path(sys.argv[3])))
     else:
         sys.exit(__doc__)

@@ -5,6 +5,7 @@ seed; settings that cannot be stacked are refused in one line."""
 import csv
 import dataclasses
 import json
+import time
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from typer.testing import CliRunner
 from ihac_cli import rundir
 from ihac_cli.algos.ppo import PPO, ActRequest
 from ihac_cli.algos.stacked import StackedActor
-from ihac_cli.batch import check_one_setting, train_together
+from ihac_cli.batch import BatchFailure, check_one_setting, train_together
 from ihac_cli.cli import app
 from ihac_cli.config import resolve_config
 from ihac_cli.envs import get_task
@@ -86,20 +87,58 @@ def test_stacked_weights_follow_a_network_changed_between_rollouts():
     torch.testing.assert_close(got[3], want[3], rtol=1e-5, atol=1e-6)
 
 
-def test_a_seeds_products_do_not_depend_on_its_batch_mates():
+def test_stacked_weights_follow_a_change_first_seen_on_a_dense_step():
+    """A rollout whose first step is answered alone (inputs too dense to select columns) must
+    not leave the stacked weights of before the update for its next steps."""
     task = get_task("SimpleDoorKey")
     shape = obs_shape(task)
+    cfgs = [resolve_config(env="SimpleDoorKey", method="ppo", seed=s, encoder="flat", **SMALL) for s in (0, 1)]
+    algos = [PPO(c, shape, task.n_actions, task.max_steps) for c in cfgs]
+    twin = PPO(cfgs[1], shape, task.n_actions, task.max_steps)
     env = task.make_env()
-    obs = [np.stack([env.reset(seed=10 * k + i)[0] for i in range(4)]) for k in range(3)]
+    sparse = np.stack([env.reset(seed=i)[0] for i in range(4)])
+    dense = np.random.default_rng(0).integers(1, 5, size=sparse.shape).astype(np.uint8)
+    actor = StackedActor()
+    actor.act([ActRequest(a, sparse, None, 0.0, True) for a in algos])
+    twin.act(sparse)  # the same draws of its generator
+    with torch.no_grad():
+        for net in (algos[1].net, twin.net):
+            for p in net.parameters():
+                p.mul_(-1.0)
+    actor.act([ActRequest(a, dense, None, 0.0, True) for a in algos])  # a new rollout, its first step dense
+    twin.act(dense)
+    got = actor.act([ActRequest(a, sparse, None, 0.0, False) for a in algos])[1]
+    want = twin.act(sparse)
+    assert torch.equal(got[0], want[0])
+    torch.testing.assert_close(got[3], want[3], rtol=1e-5, atol=1e-6)
+
+
+def test_a_seeds_products_do_not_depend_on_its_batch_mates():
+    """Seed 0's products alone, beside one mate, beside two with other inputs (other padded
+    column lengths, so other groups): the same bits."""
+    task = get_task("TwoDoorKey")
+    shape = obs_shape(task)
+    env = task.make_env()
+    rng = np.random.default_rng(1)
+    walk = []
+    for k in range(3):  # mid-episode observations of random walks: many cells seen
+        obs, _ = env.reset(seed=k)
+        for _ in range(int(rng.integers(0, 60))):
+            obs, *_ = env.step(int(rng.integers(task.n_actions)))
+        walk.append(obs)
+    batches = [np.stack([walk[(k + i) % 3] for i in range(8)]) for k in range(3)]
+    cfgs = [resolve_config(env="TwoDoorKey", method="ihac", seed=s, llm_backend="oracle") for s in range(3)]
     outs = []
-    for mates in ([1, 2], [2], []):  # seed 0 with other batch-mates, with other inputs
-        algos = [PPO(cfg, shape, task.n_actions, task.max_steps) for cfg in _cfgs("ihac", [0, *mates])]
-        requests = [ActRequest(a, o, None, 0.0, True) for a, o in zip(algos, [obs[0], *(obs[m] for m in mates)])]
+    for mates in ([], [1], [1, 2], [2, 1]):
+        algos = [PPO(cfgs[i], shape, task.n_actions, task.max_steps) for i in [0, *mates]]
+        requests = [ActRequest(a, batches[i], None, 0.0, True) for a, i in zip(algos, [0, *mates], strict=True)]
         with torch.inference_mode():
             enc = algos[0].net.encode(torch.from_numpy(np.concatenate([r.obs for r in requests])))
-            outs.append(StackedActor()._forward(requests, enc) if mates else algos[0].net.forward_q(enc))
-    assert torch.equal(outs[0][0][0], outs[1][0][0]) and torch.equal(outs[0][1][0], outs[1][1][0])
-    torch.testing.assert_close(outs[0][0][0], outs[2][0], rtol=1e-5, atol=1e-6)
+            actor = StackedActor()
+            x, nonzero = actor._inputs(algos[0].net, enc, len(requests), 8)
+            outs.append([t[0] for t in actor._forward(requests, enc, x, nonzero)])
+    for other in outs[1:]:
+        assert all(torch.equal(a, b) for a, b in zip(outs[0], other, strict=True))
 
 
 @pytest.mark.parametrize("method", ["ppo", "ihac", "jsrl"])
@@ -110,13 +149,22 @@ def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
                               progress=False)
     for cfg, alone, batched in zip(cfgs, solo, together, strict=True):
         a, b = tmp_path / "solo" / f"s{cfg.seed}", tmp_path / "batch" / f"s{cfg.seed}"
-        assert _actions(b / "metrics.csv")[:3] == _actions(a / "metrics.csv")[:3]
+        # A seed alone is a batch of one: the same computation, so the same run bit for bit.
+        assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
+        assert _rows(b / "eval.csv") == _rows(a / "eval.csv")
         assert batched["seed"] == cfg.seed and batched["iterations"] == cfg.iterations
-        # The final test: within noise (10 episodes; equal where every action was).
-        assert abs(batched["final_test"]["success_rate"] - alone["final_test"]["success_rate"]) <= 0.3
+        assert batched["final_test"]["success_rate"] == alone["final_test"]["success_rate"]
         assert json.loads((b / rundir.RESULT).read_text())["final_test"]["success_rate"] == batched["final_test"]["success_rate"]
-    # Each run's time is its share of the batch's: together no more than the batch took.
+
+
+def test_the_runs_times_are_shares_of_the_batchs(tmp_path):
+    cfgs = _cfgs("ppo", [0, 1], iterations=3)
+    start = time.perf_counter()
+    together = train_together([(c, rundir.create_run_dir(tmp_path, f"s{c.seed}", c), False) for c in cfgs],
+                              progress=False)
+    wall = time.perf_counter() - start
     assert all(r["train_time_s"] > 0 for r in together)
+    assert sum(r["train_time_s"] for r in together) <= wall
 
 
 class _Stop(Exception):
@@ -132,23 +180,43 @@ def test_a_batch_interrupted_mid_run_resumes_exactly(tmp_path, monkeypatch):
 
     update = Method.update
 
-    def failing(self, algo, state, cfg, iteration, memory):  # fault injection: seed 1 dies in iteration 4
-        if cfg.seed == 1 and iteration == 3:
+    def failing(self, algo, state, cfg, iteration, memory):  # fault injection: each seed dies elsewhere
+        if iteration == (2 if cfg.seed == 0 else 4):
             raise _Stop
         return update(self, algo, state, cfg, iteration, memory)
 
     monkeypatch.setattr(Method, "update", failing)
-    with pytest.raises(_Stop):
+    with pytest.raises(BatchFailure) as failed:
         train_together(cut, progress=False)
+    assert all(isinstance(e, _Stop) for e in failed.value.failures.values()) and len(failed.value.failures) == 2
     monkeypatch.setattr(Method, "update", update)
     done = [int(_rows(d / "metrics.csv")[-1]["iteration"]) for _, d, _ in cut]
-    assert done[1] == 3 and done[0] >= 3  # the seeds stopped at different iterations
+    assert done == [2, 4]  # the seeds stopped at different iterations
     train_together([(c, d, True) for c, d, _ in cut], progress=False)
     for (_, a, _), (_, b, _) in zip(whole, cut, strict=True):
         assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
         assert _rows(b / "eval.csv") == _rows(a / "eval.csv")
         ra, rb = (json.loads((d / rundir.RESULT).read_text()) for d in (a, b))
         assert rb["final_test"] == ra["final_test"]
+
+
+def test_a_failing_seed_does_not_stop_its_batch_mates(tmp_path, monkeypatch):
+    cfgs = _cfgs("ppo", [0, 1], iterations=4)
+    jobs = [(c, rundir.create_run_dir(tmp_path, f"s{c.seed}", c), False) for c in cfgs]
+    from ihac_cli.methods.base import Method
+
+    update = Method.update
+
+    def failing(self, algo, state, cfg, iteration, memory):
+        if cfg.seed == 1 and iteration == 1:
+            raise _Stop("seed 1 broke")
+        return update(self, algo, state, cfg, iteration, memory)
+
+    monkeypatch.setattr(Method, "update", failing)
+    with pytest.raises(BatchFailure, match="seed 1 broke") as failed:
+        train_together(jobs, progress=False)
+    assert list(failed.value.failures) == [1]
+    assert (jobs[0][1] / rundir.RESULT).exists() and not (jobs[1][1] / rundir.RESULT).exists()
 
 
 def test_a_batch_holds_seeds_of_one_setting_only():
@@ -158,6 +226,8 @@ def test_a_batch_holds_seeds_of_one_setting_only():
         check_one_setting([a, dataclasses.replace(b, learning_rate=0.0123)])
     with pytest.raises(UserError, match="same seed"):
         check_one_setting([a, a])
+    with pytest.raises(UserError, match="one thread"):
+        check_one_setting([dataclasses.replace(a, torch_threads=2), dataclasses.replace(b, torch_threads=2)])
 
 
 def test_sweep_with_batch_seeds_writes_one_run_directory_per_seed(tmp_path):

@@ -64,16 +64,6 @@ class ActRequest(NamedTuple):
 Rollout = Generator[ActRequest, tuple, Any]
 
 
-def run_alone(steps: Rollout) -> Any:
-    """Drive a rollout (or a whole training run) answering each request with its own network."""
-    try:
-        request = next(steps)
-        while True:
-            request = steps.send(request.algo.act(request.obs, request.llm_probs, request.lam))
-    except StopIteration as done:
-        return done.value
-
-
 @dataclass
 class RolloutState:
     """What carries over between rollouts: the current observations and unfinished episodes."""
@@ -153,6 +143,8 @@ class PPO:
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0, teacher_acts: Any = None) -> EpisodeStats:
         """``rollout``, its actions from this network alone."""
+        from .stacked import run_alone  # stacked.py builds on this module
+
         return run_alone(self.rollout(envs, state, teacher, lam, teacher_acts))
 
     def rollout(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,

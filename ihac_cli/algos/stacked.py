@@ -1,6 +1,8 @@
-"""Acting for several seeds of one setting at once: their rollouts' action requests
-(``PPO.rollout`` yields them) answered with one forward over the networks' weights stacked,
-each seed's actions drawn from its own generator.
+"""Acting: a rollout's action requests (``PPO.rollout`` yields them) answered for one seed
+(``run_alone``) or for several seeds of one setting at once (``batch.py``), with one forward
+over the networks' weights stacked, each seed's actions drawn from its own generator. One seed
+alone is the batch of one: the same computation, so a seed's run is the same bit for bit
+whether it trained alone or beside others.
 
 At these sizes (8 envs, a 64-unit MLP) acting is dispatch-bound: some 25 small operations per
 step whatever the batch. K seeds' requests stacked take one set of them for all K. Per seed
@@ -19,7 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .networks import SPARSE_INPUT_SHARE, ActorCritic
-from .ppo import ActRequest, mixture
+from .ppo import ActRequest, Rollout, mixture
 
 
 def stackable(encoder: Any) -> bool:
@@ -30,6 +32,17 @@ def stackable(encoder: Any) -> bool:
 
 #: The shortest padded column list: below it the products cost the same.
 _MIN_PADDED = 32
+
+
+def run_alone(steps: Rollout) -> Any:
+    """Drive a rollout (or a whole training run) answering each request with its own network."""
+    actor = StackedActor()
+    try:
+        request = next(steps)
+        while True:
+            request = steps.send(actor.act([request])[0])
+    except StopIteration as done:
+        return done.value
 
 
 def _layers(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -49,17 +62,20 @@ class StackedActor:
     otherwise they differ in summation order. An output layer of one unit (a V head) runs per
     seed: its batched product rounds otherwise.
 
-    The stacked weights are kept between requests: a seed's are copied in again at the first
-    step of its rollouts (only between rollouts may its network change), all of them when the
-    set of seeds changes."""
+    The stacked weights are kept between requests: a seed's are copied in again after the first
+    step of each of its rollouts (only between rollouts may its network change), all of them
+    when the set of seeds changes. A seed whose inputs are too dense for column selection acts
+    alone, by ``PPO.act``, alone or in a batch alike."""
 
     def __init__(self) -> None:
         self._nets: list[ActorCritic] = []
         self._weights: list[tuple[torch.Tensor, torch.Tensor]] = []
+        self._changed: set[int] = set()  # networks whose rollout began since their weights were copied
 
     def _stacked(self, requests: list[ActRequest]) -> list[tuple[torch.Tensor, torch.Tensor]]:
         nets = [r.algo.net for r in requests]
         if [id(n) for n in nets] != [id(n) for n in self._nets]:
+            self._changed -= {id(n) for n in nets}
             self._nets = nets
             self._weights = []
             for i, own in enumerate(zip(*(_layers(net) for net in nets), strict=True)):
@@ -68,9 +84,10 @@ class StackedActor:
                     weight = torch.cat([weight, weight.new_zeros(len(nets), 1, weight.shape[2])], 1)
                 self._weights.append((weight.contiguous(), torch.stack([b for _, b in own])))
             return self._weights
-        for k, r in enumerate(requests):
-            if r.first:
-                for (weight, bias), (w, b) in zip(self._weights, _layers(r.algo.net), strict=True):
+        for k, net in enumerate(nets):
+            if id(net) in self._changed:
+                self._changed.discard(id(net))
+                for (weight, bias), (w, b) in zip(self._weights, _layers(net), strict=True):
                     weight[k, : w.shape[1]].copy_(w.t())
                     bias[k].copy_(b)
         return self._weights
@@ -121,6 +138,8 @@ class StackedActor:
     def act(self, requests: list[ActRequest]) -> list[tuple[Any, ...]]:
         """``[r.algo.act(r.obs, r.llm_probs, r.lam) for r in requests]``, stacked. A seed whose
         inputs are too dense for its network to select columns acts alone (as ``PPO.act``)."""
+        # Noted before any branch: a seed answered alone now still has stale stacked weights.
+        self._changed.update(id(r.algo.net) for r in requests if r.first)
         if len({r.obs.shape for r in requests}) > 1:
             return [r.algo.act(r.obs, r.llm_probs, r.lam) for r in requests]
         net, n = requests[0].algo.net, requests[0].obs.shape[0]
