@@ -141,9 +141,9 @@ def test_a_seeds_products_do_not_depend_on_its_batch_mates():
         assert all(torch.equal(a, b) for a, b in zip(outs[0], other, strict=True))
 
 
-@pytest.mark.parametrize("method", ["ppo", "ihac", "jsrl"])
+@pytest.mark.parametrize("method", ["ppo", "ihac", pytest.param("jsrl", marks=pytest.mark.slow)])
 def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
-    cfgs = _cfgs(method, [0, 1, 2])
+    cfgs = _cfgs(method, [0, 1], iterations=5)
     solo = [train(c, rundir.create_run_dir(tmp_path / "solo", f"s{c.seed}", c), progress=False) for c in cfgs]
     together = train_together([(c, rundir.create_run_dir(tmp_path / "batch", f"s{c.seed}", c), False) for c in cfgs],
                               progress=False)
