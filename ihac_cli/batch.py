@@ -3,9 +3,11 @@
 Each seed is its own run exactly as ``trainer.train`` makes it: its own run directory,
 network, Adam state, minibatch order, envs and episode boundaries, teacher and ledger, its
 checkpoints, resume and final test. The seeds' training loops (``trainer.training``, a
-generator of action requests) advance in turn; whenever every unfinished seed waits for a
-step's actions, one stacked forward answers them all (``algos/stacked.py``). Their updates,
-evaluations and checkpoints run one seed at a time, as alone.
+generator of requests) advance in turn; whenever every unfinished seed waits, its requests are
+answered together: a step's actions with one stacked forward, PPO minibatch steps with one
+batched forward and backward pass, each seed then clipping its own gradients and taking its
+own Adam step (``algos/stacked.py``). IHAC's eq.-1 updates, the aux phase, evaluations and
+checkpoints run one seed at a time, as alone.
 
 Each run's ``train_time_s`` is its share of the process's time: its own work plus an equal
 part of each stacked forward it took part in, so the runs' times add up to the batch's.
@@ -20,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from . import rundir
-from .algos.stacked import StackedActor, stackable
+from .algos.ppo import ActRequest, UpdateRequest
+from .algos.stacked import StackedActor, ppo_step, stackable
 from .config import TrainConfig
 from .envs import get_task
 from .envs.encoders import make_encoder
@@ -94,11 +97,8 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
                     waiting[i] = request
             while waiting:
                 order = sorted(waiting)
-                start = time.perf_counter()
-                answers = actor.act([waiting[i] for i in order])
-                share = (time.perf_counter() - start) / len(order)
+                answers = _answer([waiting[i] for i in order], actor, [clocks[i] for i in order])
                 for i, answer in zip(order, answers, strict=True):
-                    clocks[i].total += share
                     request = _advance(loops, clocks, results, failures, i, answer)
                     if request is None:
                         del waiting[i]
@@ -110,6 +110,24 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
     if failures:
         raise BatchFailure(failures, results)
     return results
+
+
+def _answer(requests: list, actor: StackedActor, clocks: list[_ShareClock]) -> list[Any]:
+    """The waiting seeds' requests answered together, the action requests in one stacked
+    forward, the update steps in batched ones (``stacked.ppo_step``); each seed is charged an
+    equal share of each."""
+    answers: list[Any] = [None] * len(requests)
+    for kind, answer in ((ActRequest, actor.act), (UpdateRequest, ppo_step)):
+        members = [i for i, r in enumerate(requests) if isinstance(r, kind)]
+        if not members:
+            continue
+        start = time.perf_counter()
+        for i, result in zip(members, answer([requests[i] for i in members]), strict=True):
+            answers[i] = result
+        share = (time.perf_counter() - start) / len(members)
+        for i in members:
+            clocks[i].total += share
+    return answers
 
 
 def _advance(loops: list, clocks: list[_ShareClock], results: list, failures: dict[int, Exception], i: int,

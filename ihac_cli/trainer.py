@@ -112,7 +112,7 @@ def training(cfg: TrainConfig, run_dir: Path, resume: bool, bar: Progress,
             start, it = clock(), prog.iteration
             phase, lam, ks = method.phase(cfg, it), method.sampling_lambda(cfg, it), method.distill_coef(cfg, it)
             stats = yield from method.collect(run.algo, run.envs, run.rollout, teacher, cfg, it, prog.memory)
-            losses = method.update(run.algo, run.rollout, cfg, it, prog.memory)
+            losses = yield from method.update(run.algo, run.rollout, cfg, it, prog.memory)
             if not all(bool(torch.isfinite(p).all()) for p in run.algo.net.parameters()):
                 raise UserError(f"training diverged in iteration {it + 1}: the network's weights became NaN or "
                                 f"infinite; {run_dir} keeps the iterations saved before it, but resuming would "

@@ -60,8 +60,27 @@ class ActRequest(NamedTuple):
     first: bool = False
 
 
+class Terms(NamedTuple):
+    """The extra terms of a PPO update (``PPO.update``): minibatches of several seeds are
+    stepped together only where these are the same."""
+
+    distill_coef: float
+    critic_only: bool
+    anchor_coef: float
+
+
+class UpdateRequest(NamedTuple):
+    """One minibatch step of ``PPO.update_steps``: its tensors (``obs`` holding the rollout's
+    columns ``cols`` of the encodings, None: all), the update's terms."""
+
+    algo: PPO
+    batch: dict[str, torch.Tensor | None]
+    cols: torch.Tensor | None
+    terms: Terms
+
+
 #: A generator that yields ``ActRequest``s, is sent ``PPO.act``'s answers and returns its result.
-Rollout = Generator[ActRequest, tuple, Any]
+Rollout = Generator[ActRequest | UpdateRequest, Any, Any]
 
 
 @dataclass
@@ -271,13 +290,23 @@ class PPO:
     # --- learning -------------------------------------------------------------------
     def update(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0,
                student_steps_only: bool = False) -> dict[str, float]:
+        """``update_steps``, each minibatch step this network's alone."""
+        from .stacked import run_alone  # stacked.py builds on this module
+
+        return run_alone(self.update_steps(distill_coef, critic_only, anchor_coef, student_steps_only))
+
+    def update_steps(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0,
+                     student_steps_only: bool = False) -> Generator[UpdateRequest, dict, dict[str, float]]:
         """PPO epochs over the rollout; ``distill_coef`` > 0 adds LLM4Teach's
         ks · CE(π_LLM, π_θ) with the stored π_LLM. Two opt-in remedies for IHAC's hand-over
         (beyond the paper): ``critic_only`` trains the critic alone (warm-up: the actor gets no
         gradient at all), ``anchor_coef`` > 0 adds anchor_coef · KL(π_θ ‖ π_phase-I), π_phase-I
         being the actor frozen at the end of phase I (``self.anchor``). ``student_steps_only``:
         the surrogate counts only the steps the student took (steps handed to the teacher
-        train the critic alone)."""
+        train the critic alone). A generator, like ``rollout``: each minibatch is an
+        ``UpdateRequest`` (this seed's minibatch order, advantages, clipping and Adam step),
+        answered by ``stacked.ppo_step`` for this seed alone or with other seeds' at once;
+        returns the epochs' mean losses."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")
@@ -296,53 +325,17 @@ class PPO:
         totals = {"policy_loss": 0.0, "value_loss": 0.0, "entropy": 0.0, "approx_kl": 0.0, "clip_fraction": 0.0,
                   "distill_loss": 0.0}
         n_updates = 0
+        terms = Terms(distill_coef, critic_only, anchor_coef)
         for _ in range(cfg.epochs):
             for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
                 idx = torch.from_numpy(idx)
-                logits, values = self.net.forward_encoded(obs[idx], cols)
-                logp_all = torch.log_softmax(logits, dim=-1)
-                logp = logp_all.gather(-1, actions[idx, None]).squeeze(-1)
-                entropy = -(logp_all.exp() * logp_all).sum(-1).mean()
-                log_ratio = logp - old_logp[idx]  # log π_θ/μ (behaviour) or log π_θ/π_old
-                ratio = log_ratio.exp()
-
-                adv = advantages[idx]
-                if cfg.normalize_advantages and len(idx) > 1:
-                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                surrogate = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
-                policy_loss = (surrogate if weight is None else weight[idx] * surrogate).mean()
-
-                if cfg.clip_value_loss:
-                    clipped = old_values[idx] + (values - old_values[idx]).clamp(-cfg.clip, cfg.clip)
-                    value_loss = 0.5 * torch.max((values - returns[idx]) ** 2, (clipped - returns[idx]) ** 2).mean()
-                else:
-                    value_loss = 0.5 * ((values - returns[idx]) ** 2).mean()
-
-                if critic_only:
-                    loss = cfg.value_coef * value_loss
-                else:
-                    loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
-                if anchor_coef and not critic_only:
-                    with torch.no_grad():
-                        anchor_logp = torch.log_softmax(self.anchor.forward_encoded(obs[idx], cols)[0], -1)
-                    anchor_kl = (logp_all.exp() * (logp_all - anchor_logp)).sum(-1).mean()
-                    loss = loss + anchor_coef * anchor_kl
-                    totals["anchor_kl"] = totals.get("anchor_kl", 0.0) + anchor_kl.item()
-                if llm_probs is not None and not critic_only:
-                    distill = -(llm_probs[idx] * logp_all).sum(-1).mean()
-                    loss = loss + distill_coef * distill
-                    totals["distill_loss"] += distill.item()
-                self.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                clip_gradients(self.net.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
-
-                with torch.no_grad():
-                    totals["policy_loss"] += policy_loss.item()
-                    totals["value_loss"] += value_loss.item()
-                    totals["entropy"] += entropy.item()
-                    totals["approx_kl"] += ((ratio - 1) - log_ratio).mean().item()
-                    totals["clip_fraction"] += ((ratio - 1).abs() > cfg.clip).float().mean().item()
+                batch = {"obs": obs[idx], "actions": actions[idx], "old_logp": old_logp[idx],
+                         "old_values": old_values[idx], "advantages": advantages[idx], "returns": returns[idx],
+                         "weight": None if weight is None else weight[idx],
+                         "llm_probs": None if llm_probs is None else llm_probs[idx]}
+                parts = yield UpdateRequest(self, batch, cols, terms)
+                for key, value in parts.items():
+                    totals[key] = totals.get(key, 0.0) + value
                 n_updates += 1
         return {k: v / max(n_updates, 1) for k, v in totals.items()}
 

@@ -21,7 +21,8 @@ import torch.nn.functional as F
 from torch import nn
 
 from .networks import SPARSE_INPUT_SHARE, ActorCritic
-from .ppo import ActRequest, Rollout, mixture
+from .optim import clip_gradients
+from .ppo import ActRequest, Rollout, UpdateRequest, mixture
 
 
 def stackable(encoder: Any) -> bool:
@@ -35,14 +36,134 @@ _MIN_PADDED = 32
 
 
 def run_alone(steps: Rollout) -> Any:
-    """Drive a rollout (or a whole training run) answering each request with its own network."""
+    """Drive a rollout, an update (or a whole training run) answering each request for this
+    seed alone: the batch computations with a batch of one."""
     actor = StackedActor()
     try:
         request = next(steps)
         while True:
-            request = steps.send(actor.act([request])[0])
+            answer = actor.act([request])[0] if isinstance(request, ActRequest) else ppo_step([request])[0]
+            request = steps.send(answer)
     except StopIteration as done:
         return done.value
+
+
+def _padded_length(count: int, inputs: int) -> int:
+    """A seed's column list is padded to a power of two of its own count (at least
+    ``_MIN_PADDED``): its products' kernel then depends on its own inputs alone."""
+    return max(_MIN_PADDED, 1 << (count - 1).bit_length())
+
+
+def _update_inputs(request: UpdateRequest) -> tuple[torch.Tensor, torch.Tensor]:
+    """A minibatch's first-layer inputs over its own non-zero columns, padded
+    (``_padded_length``) with columns of zeros, and the network's weight columns they meet (any
+    column for the padding: its products with zeros are zeros)."""
+    net, enc = request.algo.net, request.batch["obs"]
+    b = enc.shape[0]
+    x = enc.reshape(b, -1) if net.enc.elementwise else net.enc.features(enc)
+    inputs = x.shape[1]
+    nonzero = x.any(0).bool()
+    length = _padded_length(int(nonzero.sum()), inputs)
+    if length >= inputs:  # every column, in order
+        index = torch.arange(inputs)
+    else:
+        index = torch.where(nonzero, torch.arange(inputs), inputs).sort().values[:length]
+    x = torch.cat([x, x.new_zeros(b, 1)], 1).index_select(1, index)
+    if net.enc.elementwise:
+        x = net.enc.features(x)
+    weight_cols = index.clamp(max=inputs - 1) if length < inputs else index
+    if request.cols is not None:
+        weight_cols = request.cols.index_select(0, weight_cols)
+    return x, weight_cols
+
+
+def _heads(nets: list[ActorCritic], x: torch.Tensor, weight_cols: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """(logits, raw critic output) (K, B, ...) of K networks' own leaves, stacked (gradients
+    reach each network's own weights)."""
+    outs = []
+    for first, second in ((lambda n: n.actor[0], lambda n: n.actor[2]), (lambda n: n.critic[0], lambda n: n.critic[2])):
+        w1 = torch.stack([first(n).weight.index_select(1, c).t() for n, c in zip(nets, weight_cols, strict=True)])
+        b1 = torch.stack([first(n).bias for n in nets])
+        hidden = torch.relu(torch.baddbmm(b1.unsqueeze(1), x, w1))
+        layers = [second(n) for n in nets]
+        if layers[0].out_features == 1:  # a one-unit layer's batched product rounds otherwise: per seed
+            outs.append(torch.stack([F.linear(hidden[i], layer.weight, layer.bias) for i, layer in enumerate(layers)]))
+        else:
+            outs.append(torch.baddbmm(torch.stack([layer.bias for layer in layers]).unsqueeze(1), hidden,
+                                      torch.stack([layer.weight.t() for layer in layers])))
+    return outs[0], outs[1]
+
+
+def ppo_step(requests: list[UpdateRequest]) -> list[dict[str, float]]:
+    """One minibatch step of PPO for each request (seed): its loss, gradient clipping and Adam
+    step, as alone; seeds whose minibatches have the same shape and terms share one batched
+    forward and backward pass. Returns each request's loss parts."""
+    inputs = [_update_inputs(r) for r in requests]
+    groups: dict[tuple, list[int]] = {}
+    for i, (r, (x, _)) in enumerate(zip(requests, inputs, strict=True)):
+        groups.setdefault((x.shape, r.terms), []).append(i)
+    parts: list[dict[str, float]] = [{}] * len(requests)
+    for members in groups.values():
+        for i, p in zip(members, _ppo_group([requests[i] for i in members], [inputs[i] for i in members]), strict=True):
+            parts[i] = p
+    return parts
+
+
+def _ppo_group(requests: list[UpdateRequest], inputs: list[tuple[torch.Tensor, torch.Tensor]]) -> list[dict[str, float]]:
+    cfg, terms = requests[0].algo.cfg, requests[0].terms
+    nets = [r.algo.net for r in requests]
+
+    def stacked(key: str) -> torch.Tensor:
+        return torch.stack([r.batch[key] for r in requests])
+
+    x, weight_cols = torch.stack([x for x, _ in inputs]), [c for _, c in inputs]
+    actions, old_logp, old_values = stacked("actions"), stacked("old_logp"), stacked("old_values")
+    advantages, returns = stacked("advantages"), stacked("returns")
+    for r in requests:
+        r.algo.optimizer.zero_grad(set_to_none=True)
+    logits, out = _heads(nets, x, weight_cols)
+    values = nets[0]._value(logits, out)
+    logp_all = torch.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, actions[..., None]).squeeze(-1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1).mean(-1)
+    log_ratio = logp - old_logp  # log π_θ/μ (behaviour) or log π_θ/π_old
+    ratio = log_ratio.exp()
+    adv = advantages
+    if cfg.normalize_advantages and adv.shape[1] > 1:
+        adv = (adv - adv.mean(-1, keepdim=True)) / (adv.std(-1, keepdim=True) + 1e-8)
+    surrogate = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
+    if any(r.batch["weight"] is not None for r in requests):  # a missing weight is 1 (x 1.0 is exact)
+        surrogate = torch.stack([r.batch["weight"] if r.batch["weight"] is not None
+                                 else torch.ones_like(surrogate[0]) for r in requests]) * surrogate
+    policy_loss = surrogate.mean(-1)
+    if cfg.clip_value_loss:
+        clipped = old_values + (values - old_values).clamp(-cfg.clip, cfg.clip)
+        value_loss = 0.5 * torch.max((values - returns) ** 2, (clipped - returns) ** 2).mean(-1)
+    else:
+        value_loss = 0.5 * ((values - returns) ** 2).mean(-1)
+    if terms.critic_only:
+        loss = cfg.value_coef * value_loss
+    else:
+        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+    extra: dict[str, torch.Tensor] = {}
+    if terms.anchor_coef and not terms.critic_only:
+        with torch.no_grad():
+            anchor_logp = torch.log_softmax(_heads([r.algo.anchor for r in requests], x, weight_cols)[0], -1)
+        extra["anchor_kl"] = (logp_all.exp() * (logp_all - anchor_logp)).sum(-1).mean(-1)
+        loss = loss + terms.anchor_coef * extra["anchor_kl"]
+    if terms.distill_coef and not terms.critic_only:
+        extra["distill_loss"] = -(stacked("llm_probs") * logp_all).sum(-1).mean(-1)
+        loss = loss + terms.distill_coef * extra["distill_loss"]
+    loss.sum().backward()  # each seed's loss reaches only its own weights
+    for r in requests:
+        clip_gradients(r.algo.net.parameters(), cfg.max_grad_norm)
+        r.algo.optimizer.step()
+    with torch.no_grad():
+        columns = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+                   "approx_kl": ((ratio - 1) - log_ratio).mean(-1),
+                   "clip_fraction": ((ratio - 1).abs() > cfg.clip).float().mean(-1), **extra}
+        rows = {k: v.tolist() for k, v in columns.items()}
+    return [{k: rows[k][i] for k in rows} for i in range(len(requests))]
 
 
 def _layers(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
@@ -106,7 +227,7 @@ class StackedActor:
         order = torch.where(nonzero, torch.arange(inputs), inputs).sort(1).values
         padded = torch.cat([x, x.new_zeros(k, n, 1)], 2)
         weights = self._stacked(requests)
-        lengths = [max(_MIN_PADDED, 1 << (int(c) - 1).bit_length()) for c in counts.tolist()]
+        lengths = [_padded_length(int(c), inputs) for c in counts.tolist()]
         groups = {length: [i for i in range(k) if lengths[i] == length] for length in sorted(set(lengths))}
         hidden = [torch.empty(k, n, w.shape[2]) for w, _ in (weights[0], weights[2])]
         for length, members in groups.items():

@@ -124,9 +124,11 @@ class Method:
         return (yield from algo.rollout(envs, state, guide, self.sampling_lambda(cfg, iteration)))
 
     def update(self, algo: PPO, state: RolloutState, cfg: TrainConfig, iteration: int,
-               memory: dict[str, Any]) -> dict[str, float]:
+               memory: dict[str, Any]) -> Rollout:
         """Learn from the rollout: eq. 1 in phase I (and the opt-in hand-over remedies at its
-        end), PPO with the method's extra terms in phase II; PPG's auxiliary phase after PPO."""
+        end), PPO with the method's extra terms in phase II; PPG's auxiliary phase after PPO.
+        A generator returning the losses: PPO's minibatch steps are ``yield from
+        algo.update_steps(...)``, so that the trainer can step several seeds' at once."""
         n_il = self.il_iterations(cfg)
         if iteration < n_il:
             from ..algos.ihac import update_il
@@ -141,8 +143,8 @@ class Method:
             return losses
         since = iteration - n_il  # phase-II iterations before this one (n_il = 0 without phase I)
         anchor = cfg.anchor_kl_coef * max(0.0, 1 - since / cfg.anchor_kl_iterations) if cfg.anchor_kl_coef else 0.0
-        losses = algo.update(self.distill_coef(cfg, iteration), critic_only=bool(n_il) and since < cfg.critic_warmup,
-                             anchor_coef=anchor)
+        losses = yield from algo.update_steps(self.distill_coef(cfg, iteration),
+                                              critic_only=bool(n_il) and since < cfg.critic_warmup, anchor_coef=anchor)
         if cfg.aux_every:
             losses.update(algo.auxiliary())
         return losses

@@ -67,8 +67,8 @@ class JSRL(Method):
         if best is None or score >= (1 - TOLERANCE) * best:
             memory.update(best=score if best is None else max(best, score), stage=memory["stage"] + 1, recent=[])
 
-    def update(self, algo: Any, state: Any, cfg: Any, iteration: int, memory: dict[str, Any]) -> dict[str, float]:
-        losses = algo.update(student_steps_only=True)
+    def update(self, algo: Any, state: Any, cfg: Any, iteration: int, memory: dict[str, Any]) -> Any:
+        losses = yield from algo.update_steps(student_steps_only=True)
         if cfg.aux_every:
             losses.update(algo.auxiliary())
         return {**losses, "jsrl_horizon": memory["h"]}
