@@ -54,6 +54,13 @@ def _padded_length(count: int, inputs: int) -> int:
     return max(_MIN_PADDED, 1 << (count - 1).bit_length())
 
 
+def _pad(columns: torch.Tensor, length: int, filler: int) -> torch.Tensor:
+    """A seed's column list cut or padded with ``filler`` to ``length``."""
+    if len(columns) >= length:
+        return columns[:length]
+    return torch.cat([columns, columns.new_full((length - len(columns),), filler)])
+
+
 def _update_inputs(request: UpdateRequest) -> tuple[torch.Tensor, torch.Tensor]:
     """A minibatch's first-layer inputs over its own non-zero columns, padded
     (``_padded_length``) with columns of zeros, and the network's weight columns they meet (any
@@ -67,7 +74,7 @@ def _update_inputs(request: UpdateRequest) -> tuple[torch.Tensor, torch.Tensor]:
     if length >= inputs:  # every column, in order
         index = torch.arange(inputs)
     else:
-        index = torch.where(nonzero, torch.arange(inputs), inputs).sort().values[:length]
+        index = _pad(nonzero.nonzero().squeeze(1), length, inputs)
     x = torch.cat([x, x.new_zeros(b, 1)], 1).index_select(1, index)
     if net.enc.elementwise:
         x = net.enc.features(x)
@@ -224,23 +231,32 @@ class StackedActor:
         counts = nonzero.sum(1)
         # Each seed's columns in order, then the zero column: padded to a length of its own count
         # alone (a power of two), so that its products never depend on its batch-mates'.
-        order = torch.where(nonzero, torch.arange(inputs), inputs).sort(1).values
+        counts_list = counts.tolist()
+        columns = torch.split(nonzero.nonzero()[:, 1], counts_list)
         padded = torch.cat([x, x.new_zeros(k, n, 1)], 2)
         weights = self._stacked(requests)
-        lengths = [_padded_length(int(c), inputs) for c in counts.tolist()]
+        lengths = [_padded_length(c, inputs) for c in counts_list]
         groups = {length: [i for i in range(k) if lengths[i] == length] for length in sorted(set(lengths))}
-        hidden = [torch.empty(k, n, w.shape[2]) for w, _ in (weights[0], weights[2])]
+        hidden: list[torch.Tensor | None] = [None, None]
         for length, members in groups.items():
-            rows = torch.tensor(members)
-            index = order[rows, : min(length, inputs)]
-            if length > inputs:
-                index = torch.cat([index, index.new_full((len(members), length - inputs), inputs)], 1)
-            xs = padded[rows].gather(2, index[:, None, :].expand(len(members), n, length))
+            index = torch.stack([_pad(columns[i], length, inputs) for i in members])  # (G, L)
+            whole = len(members) == k
+            rows = None if whole else torch.tensor(members)
+            xs = (padded if whole else padded.index_select(0, rows)).gather(
+                2, index[:, None, :].expand(len(members), n, length))
             if net.enc.elementwise:
                 xs = net.enc.features(xs.reshape(len(members) * n, -1)).reshape(len(members), n, -1)
-            for out, (w, b) in zip(hidden, (weights[0], weights[2]), strict=True):
-                w1 = w[rows].gather(1, index[:, :, None].expand(len(members), length, w.shape[2]))
-                out[rows] = torch.relu(torch.baddbmm(b[rows].unsqueeze(1), xs, w1))
+            # The seeds' weight rows (K, inputs + 1, out) picked as rows of one flat matrix.
+            flat_rows = (index + torch.tensor(members)[:, None] * (inputs + 1)).reshape(-1)
+            for j, (w, b) in enumerate((weights[0], weights[2])):
+                w1 = w.reshape(-1, w.shape[2]).index_select(0, flat_rows).reshape(len(members), length, w.shape[2])
+                h = torch.relu(torch.baddbmm((b if whole else b.index_select(0, rows)).unsqueeze(1), xs, w1))
+                if whole:
+                    hidden[j] = h
+                else:
+                    if hidden[j] is None:
+                        hidden[j] = h.new_empty(k, n, h.shape[2])
+                    hidden[j][rows] = h
         outs = []
         for h, (w, b) in zip(hidden, (weights[1], weights[3]), strict=True):
             if w.shape[2] == 1:  # a one-unit layer's batched product rounds otherwise: per seed
