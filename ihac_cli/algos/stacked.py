@@ -247,7 +247,7 @@ class StackedActor:
             if net.enc.elementwise:
                 xs = net.enc.features(xs.reshape(len(members) * n, -1)).reshape(len(members), n, -1)
             # The seeds' weight rows (K, inputs + 1, out) picked as rows of one flat matrix.
-            flat_rows = (index + torch.tensor(members)[:, None] * (inputs + 1)).reshape(-1)
+            flat_rows = (index if k == 1 else index + torch.tensor(members)[:, None] * (inputs + 1)).reshape(-1)
             for j, (w, b) in enumerate((weights[0], weights[2])):
                 w1 = w.reshape(-1, w.shape[2]).index_select(0, flat_rows).reshape(len(members), length, w.shape[2])
                 h = torch.relu(torch.baddbmm((b if whole else b.index_select(0, rows)).unsqueeze(1), xs, w1))
@@ -280,7 +280,8 @@ class StackedActor:
         if len({r.obs.shape for r in requests}) > 1:
             return [r.algo.act(r.obs, r.llm_probs, r.lam) for r in requests]
         net, n = requests[0].algo.net, requests[0].obs.shape[0]
-        enc = net.encode(torch.from_numpy(np.concatenate([r.obs for r in requests])))
+        obs = requests[0].obs if len(requests) == 1 else np.concatenate([r.obs for r in requests])
+        enc = net.encode(torch.from_numpy(obs))
         x, nonzero = self._inputs(net, enc, len(requests), n)
         sparse = (nonzero.sum(1) <= SPARSE_INPUT_SHARE * x.shape[-1]).tolist()
         if not all(sparse):

@@ -1,0 +1,56 @@
+"""Training core-hours and final tests of the same runs in two record sets, side by side:
+
+    python scripts/core_hours.py results/minigrid-oracle-5000/table1-oracle runs/sweeps/table1-oracle
+
+For every run directory name found in both (a finished result.json in each): its training
+minutes (``train_time_s``: with ``--batch-seeds``, the run's share of its batch's process
+time, so a batch's runs add up to its time on one core), its final test's success rate, and
+each set's commit; then the totals per method and overall, and their ratio (OLD / NEW: how
+many times fewer core-hours NEW took). Only the training counts, as ``train_time_s`` does:
+not the final tests.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+
+def _runs(root: Path) -> dict[str, dict]:
+    out = {}
+    for result in sorted(root.rglob("result.json")):
+        data = json.loads(result.read_text())
+        config = json.loads((result.parent / "config.json").read_text())
+        out[result.parent.name] = {"minutes": data["train_time_s"] / 60, "final": data["final_test"]["success_rate"],
+                                   "method": data["method"], "commit": (config.get("git") or {}).get("commit", "?")[:7]}
+    return out
+
+
+def main(old_dir: str, new_dir: str) -> None:
+    old, new = _runs(Path(old_dir)), _runs(Path(new_dir))
+    common = sorted(set(old) & set(new))
+    if not common:
+        sys.exit(f"no run of {new_dir} is also in {old_dir}")
+    per_method: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])
+    print("| run | old minutes | new minutes | old final | new final | old commit | new commit |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name in common:
+        a, b = old[name], new[name]
+        per_method[a["method"]][0] += a["minutes"]
+        per_method[a["method"]][1] += b["minutes"]
+        print(f"| {name} | {a['minutes']:.1f} | {b['minutes']:.1f} | {a['final']:.3f} | {b['final']:.3f} | "
+              f"{a['commit']} | {b['commit']} |")
+    print()
+    for method, (a, b) in sorted(per_method.items()):
+        print(f"{method}: {a:.1f} -> {b:.1f} core-minutes ({a / b:.2f}x fewer)")
+    total_old = sum(a for a, _ in per_method.values())
+    total_new = sum(b for _, b in per_method.values())
+    print(f"all {len(common)} runs: {total_old / 60:.2f} -> {total_new / 60:.2f} core-hours ({total_old / total_new:.2f}x fewer)")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) != 3:
+        sys.exit(__doc__)
+    main(sys.argv[1], sys.argv[2])
