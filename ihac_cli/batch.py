@@ -80,12 +80,18 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
     names what failed."""
     check_one_setting([cfg for cfg, _, _ in jobs])
     check_batchable(jobs[0][0])
+    for _, run_dir, resume in jobs:
+        if resume and rundir.computation(run_dir) != "stacked":
+            raise UserError(f"{run_dir} began alone, with its network's own products; resume it alone ('ihac train "
+                            f"--resume {run_dir}', or the sweep without --batch-seeds): in a batch it would round "
+                            "differently from how it began")
     actor, clocks = StackedActor(), [_ShareClock() for _ in jobs]
     results: list[dict[str, Any] | None] = [None] * len(jobs)
     failures: dict[int, Exception] = {}
     with ExitStack() as stack:
         for _, run_dir, _ in jobs:
             stack.enter_context(rundir.exclusive(run_dir))
+            rundir.set_computation(run_dir, "stacked")  # how it goes on when resumed alone
         bar = stack.enter_context(_progress_bar(progress))
         loops = [training(cfg, Path(run_dir), resume, bar, clock)
                  for (cfg, run_dir, resume), clock in zip(jobs, clocks, strict=True)]

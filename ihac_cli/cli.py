@@ -502,7 +502,7 @@ Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local proce
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
 BatchSeeds = Annotated[int, typer.Option("--batch-seeds", min=1, help=(
     "Train up to this many seeds of one setting together in one process (one run directory "
-    "each, the same run as alone; their acting and PPO steps batched: fewer core-hours per run)."))]
+    "each, as alone; their acting and PPO steps batched)."))]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
 Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
 SweepLLM = Annotated[str | None, _llm_backend_option(f" [default: {TrainConfig.llm_backend}]")]

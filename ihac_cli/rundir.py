@@ -335,6 +335,29 @@ def check_inputs(run_dir: Path, cfg: TrainConfig) -> None:
                         f"back to resume it, or start a new run with the new one")
 
 
+#: How a run's network computes (config.json's "computation"): "plain", one network's own
+#: products (``ihac train``), or "stacked", the batched products of ``--batch-seeds``, which
+#: round in another order. A run goes on as it began, so that its resume is exact.
+COMPUTATIONS = ("plain", "stacked")
+
+
+def computation(run_dir: Path) -> str:
+    """The run's computation; "plain" where config.json names none (every run before
+    ``--batch-seeds``)."""
+    try:
+        return json.loads((Path(run_dir) / CONFIG).read_text()).get("computation", "plain")
+    except (OSError, ValueError):
+        return "plain"
+
+
+def set_computation(run_dir: Path, kind: str) -> None:
+    """Record the computation of a run that has not trained yet."""
+    path = Path(run_dir) / CONFIG
+    data = json.loads(path.read_text())
+    if data.get("computation", "plain") != kind:
+        atomic_write_json(path, {**data, "computation": kind})
+
+
 def load_run_config(run_dir: Path) -> TrainConfig:
     """The config a run directory was created with; clear errors for anything else."""
     run_dir = Path(run_dir)

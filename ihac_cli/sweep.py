@@ -200,12 +200,16 @@ def _run_batch(sweep_dir: str, names: list[str], cfg_dicts: list[dict[str, Any]]
 def batches(sweep_dir: Path, todo: list, size: int) -> list[list]:
     """The runs to do in groups of at most ``size`` that differ only in their seed (one
     setting), in grid order; ``size`` 1: each run alone. A partial run is grouped by the
-    config it recorded, the one it resumes with."""
+    config it recorded, the one it resumes with; one begun alone goes on alone."""
     groups: dict[str, list] = {}
     for run, cfg in todo:
+        how = "new"
         if size > 1 and status(Path(sweep_dir) / run.name) == "partial":
             cfg = rundir.load_run_config(Path(sweep_dir) / run.name)
+            how = rundir.computation(Path(sweep_dir) / run.name)
         key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "seed"}, sort_keys=True, default=str)
+        if how == "plain":  # begun alone: it goes on alone
+            key += f" alone {run.name}"
         groups.setdefault(key, []).append((run, cfg))
     return [group[i:i + size] for group in groups.values() for i in range(0, len(group), size)]
 

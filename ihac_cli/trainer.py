@@ -26,8 +26,8 @@ from rich.progress import (
 )
 
 from . import rundir
-from .algos.ppo import Rollout
-from .algos.stacked import run_alone
+from .algos.ppo import Rollout, run_plain
+from .algos.stacked import run_stacked
 from .algos.teacher import Teacher
 from .config import TrainConfig
 from .envs import Task, get_task
@@ -80,16 +80,19 @@ def _resumable(run_dir: Path) -> Iterator[None]:
 
 
 def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool = True) -> dict[str, Any]:
-    """Run (or continue) training in ``run_dir``, as its only writer; returns result.json's contents."""
+    """Run (or continue) training in ``run_dir``, as its only writer; returns result.json's
+    contents. A run begun in a batch (``--batch-seeds``) goes on with the batched computations,
+    so that its resume is exact."""
+    drive = run_stacked if resume and rundir.computation(run_dir) == "stacked" else run_plain
     with rundir.exclusive(run_dir), _progress_bar(progress) as bar:
-        return run_alone(training(cfg, Path(run_dir), resume, bar))
+        return drive(training(cfg, Path(run_dir), resume, bar))
 
 
 def training(cfg: TrainConfig, run_dir: Path, resume: bool, bar: Progress,
              clock: Callable[[], float] = time.perf_counter) -> Rollout:
     """The whole run as a generator of its rollouts' action requests (``PPO.rollout``),
     returning result.json's contents: ``train`` answers them with the run's own network,
-    ``batch.train_together`` several runs' with one stacked forward. The caller holds the run
+    ``batch.train_together`` several runs' together. The caller holds the run
     directory (``rundir.exclusive``). ``clock`` times the run's iterations: a batch's gives
     each run its own share of the process's time."""
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)

@@ -1,6 +1,7 @@
-"""Seeds trained together (``--batch-seeds``): each seed's run equals its solo run up to float
-summation order, resumes exactly after an interruption, and sweeps write one run directory per
-seed; settings that cannot be stacked are refused in one line."""
+"""Seeds trained together (``--batch-seeds``): each seed's run is the same bit for bit in any
+batch or alone with the batched computations, equals ``ihac train``'s up to float summation
+order, resumes exactly after an interruption (together or alone), and sweeps write one run
+directory per seed; settings that cannot be batched are refused in one line."""
 
 import csv
 import dataclasses
@@ -143,18 +144,57 @@ def test_a_seeds_products_do_not_depend_on_its_batch_mates():
 
 @pytest.mark.parametrize("method", ["ppo", "ihac", pytest.param("jsrl", marks=pytest.mark.slow)])
 def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
+    """In a batch, a seed's run is the same bit for bit as alone with the batched computations
+    (a batch of one), and as ``ihac train``'s (its network's own products) up to float
+    summation order: the same actions over the first iterations, the final test within noise."""
     cfgs = _cfgs(method, [0, 1], iterations=5)
     solo = [train(c, rundir.create_run_dir(tmp_path / "solo", f"s{c.seed}", c), progress=False) for c in cfgs]
+    one = [train_together([(c, rundir.create_run_dir(tmp_path / "one", f"s{c.seed}", c), False)], progress=False)[0]
+           for c in cfgs]
     together = train_together([(c, rundir.create_run_dir(tmp_path / "batch", f"s{c.seed}", c), False) for c in cfgs],
                               progress=False)
-    for cfg, alone, batched in zip(cfgs, solo, together, strict=True):
-        a, b = tmp_path / "solo" / f"s{cfg.seed}", tmp_path / "batch" / f"s{cfg.seed}"
-        # A seed alone is a batch of one: the same computation, so the same run bit for bit.
-        assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
-        assert _rows(b / "eval.csv") == _rows(a / "eval.csv")
+    for cfg, alone, single, batched in zip(cfgs, solo, one, together, strict=True):
+        a, o, b = (tmp_path / kind / f"s{cfg.seed}" for kind in ("solo", "one", "batch"))
+        assert _rows(b / "metrics.csv") == _rows(o / "metrics.csv")
+        assert _rows(b / "eval.csv") == _rows(o / "eval.csv")
+        assert json.dumps(batched["final_test"]) == json.dumps(single["final_test"])  # NaN-safe
+        assert _actions(b / "metrics.csv")[:3] == _actions(a / "metrics.csv")[:3]
+        assert abs(batched["final_test"]["success_rate"] - alone["final_test"]["success_rate"]) <= 0.3
         assert batched["seed"] == cfg.seed and batched["iterations"] == cfg.iterations
-        assert batched["final_test"]["success_rate"] == alone["final_test"]["success_rate"]
-        assert json.loads((b / rundir.RESULT).read_text())["final_test"]["success_rate"] == batched["final_test"]["success_rate"]
+        assert rundir.computation(b) == "stacked" and rundir.computation(a) == "plain"
+
+
+def test_a_batch_run_resumed_alone_goes_on_exactly(tmp_path, monkeypatch):
+    cfgs = _cfgs("ppo", [0, 1], iterations=4)
+    whole = [(c, rundir.create_run_dir(tmp_path / "whole", f"s{c.seed}", c), False) for c in cfgs]
+    train_together(whole, progress=False)
+    cut = [(c, rundir.create_run_dir(tmp_path / "cut", f"s{c.seed}", c), False) for c in cfgs]
+    from ihac_cli.methods.base import Method
+
+    update = Method.update
+
+    def failing(self, algo, state, cfg, iteration, memory):
+        if iteration == 2:
+            raise _Stop
+        return (yield from update(self, algo, state, cfg, iteration, memory))
+
+    monkeypatch.setattr(Method, "update", failing)
+    with pytest.raises(BatchFailure):
+        train_together(cut, progress=False)
+    monkeypatch.setattr(Method, "update", update)
+    for cfg, run_dir, _ in cut:  # each alone now: with the batched computations it began with
+        train(cfg, run_dir, resume=True, progress=False)
+    for (_, a, _), (_, b, _) in zip(whole, cut, strict=True):
+        assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
+
+
+def test_a_run_begun_alone_is_not_resumed_in_a_batch(tmp_path):
+    cfgs = _cfgs("ppo", [0, 1], iterations=2)
+    runs = [rundir.create_run_dir(tmp_path, f"s{c.seed}", c) for c in cfgs]
+    train(dataclasses.replace(cfgs[0], iterations=1), runs[0], progress=False)  # a partial run made alone
+    (runs[0] / rundir.RESULT).unlink()
+    with pytest.raises(UserError, match="began alone"):
+        train_together([(cfgs[0], runs[0], True), (cfgs[1], runs[1], False)], progress=False)
 
 
 def test_the_runs_times_are_shares_of_the_batchs(tmp_path):
@@ -183,7 +223,7 @@ def test_a_batch_interrupted_mid_run_resumes_exactly(tmp_path, monkeypatch):
     def failing(self, algo, state, cfg, iteration, memory):  # fault injection: each seed dies elsewhere
         if iteration == (2 if cfg.seed == 0 else 4):
             raise _Stop
-        return update(self, algo, state, cfg, iteration, memory)
+        return (yield from update(self, algo, state, cfg, iteration, memory))
 
     monkeypatch.setattr(Method, "update", failing)
     with pytest.raises(BatchFailure) as failed:
@@ -210,7 +250,7 @@ def test_a_failing_seed_does_not_stop_its_batch_mates(tmp_path, monkeypatch):
     def failing(self, algo, state, cfg, iteration, memory):
         if cfg.seed == 1 and iteration == 1:
             raise _Stop("seed 1 broke")
-        return update(self, algo, state, cfg, iteration, memory)
+        return (yield from update(self, algo, state, cfg, iteration, memory))
 
     monkeypatch.setattr(Method, "update", failing)
     with pytest.raises(BatchFailure, match="seed 1 broke") as failed:

@@ -83,6 +83,95 @@ class UpdateRequest(NamedTuple):
 Rollout = Generator[ActRequest | UpdateRequest, Any, Any]
 
 
+def minibatch_step(requests: list[UpdateRequest], heads: Any) -> list[dict[str, float]]:
+    """One PPO minibatch step for each request (seed) of a group: the clipped surrogate, value
+    and entropy terms and the update's extra terms, per seed over its own minibatch (its own
+    advantage normalisation), one backward pass (each seed's loss reaches only its own
+    weights), then each seed's gradient clipping and Adam step. ``heads(nets)`` gives the
+    group's (logits, raw critic output), (K, B, ...): one network's own products
+    (``plain_step``) or the seeds' batched ones (``stacked.ppo_step``). Returns each seed's
+    loss parts."""
+    cfg, terms = requests[0].algo.cfg, requests[0].terms
+    nets = [r.algo.net for r in requests]
+
+    def stacked(key: str) -> torch.Tensor:
+        return torch.stack([r.batch[key] for r in requests])
+
+    actions, old_logp, old_values = stacked("actions"), stacked("old_logp"), stacked("old_values")
+    advantages, returns = stacked("advantages"), stacked("returns")
+    for r in requests:
+        r.algo.optimizer.zero_grad(set_to_none=True)
+    logits, out = heads(nets)
+    values = nets[0]._value(logits, out)
+    logp_all = torch.log_softmax(logits, dim=-1)
+    logp = logp_all.gather(-1, actions[..., None]).squeeze(-1)
+    entropy = -(logp_all.exp() * logp_all).sum(-1).mean(-1)
+    log_ratio = logp - old_logp  # log π_θ/μ (behaviour) or log π_θ/π_old
+    ratio = log_ratio.exp()
+    adv = advantages
+    if cfg.normalize_advantages and adv.shape[1] > 1:
+        adv = (adv - adv.mean(-1, keepdim=True)) / (adv.std(-1, keepdim=True) + 1e-8)
+    surrogate = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
+    if any(r.batch["weight"] is not None for r in requests):  # a missing weight is 1 (x 1.0 is exact)
+        surrogate = torch.stack([r.batch["weight"] if r.batch["weight"] is not None
+                                 else torch.ones_like(surrogate[0]) for r in requests]) * surrogate
+    policy_loss = surrogate.mean(-1)
+    if cfg.clip_value_loss:
+        clipped = old_values + (values - old_values).clamp(-cfg.clip, cfg.clip)
+        value_loss = 0.5 * torch.max((values - returns) ** 2, (clipped - returns) ** 2).mean(-1)
+    else:
+        value_loss = 0.5 * ((values - returns) ** 2).mean(-1)
+    if terms.critic_only:
+        loss = cfg.value_coef * value_loss
+    else:
+        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
+    extra: dict[str, torch.Tensor] = {}
+    if terms.anchor_coef and not terms.critic_only:
+        with torch.no_grad():
+            anchor_logp = torch.log_softmax(heads([r.algo.anchor for r in requests])[0], -1)
+        extra["anchor_kl"] = (logp_all.exp() * (logp_all - anchor_logp)).sum(-1).mean(-1)
+        loss = loss + terms.anchor_coef * extra["anchor_kl"]
+    if terms.distill_coef and not terms.critic_only:
+        extra["distill_loss"] = -(stacked("llm_probs") * logp_all).sum(-1).mean(-1)
+        loss = loss + terms.distill_coef * extra["distill_loss"]
+    loss.sum().backward()  # each seed's loss reaches only its own weights
+    for r in requests:
+        clip_gradients(r.algo.net.parameters(), cfg.max_grad_norm)
+        r.algo.optimizer.step()
+    with torch.no_grad():
+        columns = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
+                   "approx_kl": ((ratio - 1) - log_ratio).mean(-1),
+                   "clip_fraction": ((ratio - 1).abs() > cfg.clip).float().mean(-1), **extra}
+        rows = {k: v.tolist() for k, v in columns.items()}
+    return [{k: rows[k][i] for k in rows} for i in range(len(requests))]
+
+
+def plain_step(request: UpdateRequest) -> dict[str, float]:
+    """``minibatch_step`` for one seed with its network's own products (``ihac train``)."""
+    obs, cols = request.batch["obs"], request.cols
+
+    def heads(nets: list[ActorCritic]) -> tuple[torch.Tensor, torch.Tensor]:
+        logits, out = nets[0].forward_q(obs, cols)
+        return logits.unsqueeze(0), out.unsqueeze(0)
+
+    return minibatch_step([request], heads)[0]
+
+
+def run_plain(steps: Rollout) -> Any:
+    """Drive a rollout, an update (or a whole training run) answering each request with the
+    seed's own network: ``PPO.act`` and ``plain_step``."""
+    try:
+        request = next(steps)
+        while True:
+            if isinstance(request, ActRequest):
+                answer = request.algo.act(request.obs, request.llm_probs, request.lam)
+            else:
+                answer = plain_step(request)
+            request = steps.send(answer)
+    except StopIteration as done:
+        return done.value
+
+
 @dataclass
 class RolloutState:
     """What carries over between rollouts: the current observations and unfinished episodes."""
@@ -162,9 +251,7 @@ class PPO:
     def collect(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0, teacher_acts: Any = None) -> EpisodeStats:
         """``rollout``, its actions from this network alone."""
-        from .stacked import run_alone  # stacked.py builds on this module
-
-        return run_alone(self.rollout(envs, state, teacher, lam, teacher_acts))
+        return run_plain(self.rollout(envs, state, teacher, lam, teacher_acts))
 
     def rollout(self, envs: gym.vector.VectorEnv, state: RolloutState, teacher: Any = None,
                 lam: float = 0.0, teacher_acts: Any = None) -> Rollout:
@@ -291,9 +378,7 @@ class PPO:
     def update(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0,
                student_steps_only: bool = False) -> dict[str, float]:
         """``update_steps``, each minibatch step this network's alone."""
-        from .stacked import run_alone  # stacked.py builds on this module
-
-        return run_alone(self.update_steps(distill_coef, critic_only, anchor_coef, student_steps_only))
+        return run_plain(self.update_steps(distill_coef, critic_only, anchor_coef, student_steps_only))
 
     def update_steps(self, distill_coef: float = 0.0, critic_only: bool = False, anchor_coef: float = 0.0,
                      student_steps_only: bool = False) -> Generator[UpdateRequest, dict, dict[str, float]]:
@@ -305,7 +390,7 @@ class PPO:
         the surrogate counts only the steps the student took (steps handed to the teacher
         train the critic alone). A generator, like ``rollout``: each minibatch is an
         ``UpdateRequest`` (this seed's minibatch order, advantages, clipping and Adam step),
-        answered by ``stacked.ppo_step`` for this seed alone or with other seeds' at once;
+        answered by ``plain_step`` for this seed alone or ``stacked.ppo_step`` with other seeds';
         returns the epochs' mean losses."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")

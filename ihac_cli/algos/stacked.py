@@ -1,8 +1,10 @@
-"""Acting: a rollout's action requests (``PPO.rollout`` yields them) answered for one seed
-(``run_alone``) or for several seeds of one setting at once (``batch.py``), with one forward
-over the networks' weights stacked, each seed's actions drawn from its own generator. One seed
-alone is the batch of one: the same computation, so a seed's run is the same bit for bit
-whether it trained alone or beside others.
+"""The batched computations of ``--batch-seeds``: several seeds' action requests
+(``PPO.rollout``) answered with one forward over the networks' weights stacked, each seed's
+actions drawn from its own generator, and their PPO minibatch steps (``PPO.update_steps``)
+with one batched forward and backward pass, each seed then clipping its own gradients and
+taking its own Adam step. A seed's products depend on its own inputs alone, never on its
+batch-mates', so a run trained in any batch, or alone with these computations
+(``run_stacked``), is the same bit for bit.
 
 At these sizes (8 envs, a 64-unit MLP) acting is dispatch-bound: some 25 small operations per
 step whatever the batch. K seeds' requests stacked take one set of them for all K. Per seed
@@ -21,8 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .networks import SPARSE_INPUT_SHARE, ActorCritic
-from .optim import clip_gradients
-from .ppo import ActRequest, Rollout, UpdateRequest, mixture
+from .ppo import ActRequest, Rollout, UpdateRequest, minibatch_step, mixture
 
 
 def stackable(encoder: Any) -> bool:
@@ -35,9 +36,10 @@ def stackable(encoder: Any) -> bool:
 _MIN_PADDED = 32
 
 
-def run_alone(steps: Rollout) -> Any:
+def run_stacked(steps: Rollout) -> Any:
     """Drive a rollout, an update (or a whole training run) answering each request for this
-    seed alone: the batch computations with a batch of one."""
+    seed alone with the batch computations (a batch of one): a run begun in a batch resumed
+    alone (``rundir.computation``)."""
     actor = StackedActor()
     try:
         request = next(steps)
@@ -111,66 +113,12 @@ def ppo_step(requests: list[UpdateRequest]) -> list[dict[str, float]]:
         groups.setdefault((x.shape, r.terms), []).append(i)
     parts: list[dict[str, float]] = [{}] * len(requests)
     for members in groups.values():
-        for i, p in zip(members, _ppo_group([requests[i] for i in members], [inputs[i] for i in members]), strict=True):
+        group, group_inputs = [requests[i] for i in members], [inputs[i] for i in members]
+        x, weight_cols = torch.stack([x for x, _ in group_inputs]), [c for _, c in group_inputs]
+        stepped = minibatch_step(group, lambda nets, x=x, weight_cols=weight_cols: _heads(nets, x, weight_cols))
+        for i, p in zip(members, stepped, strict=True):
             parts[i] = p
     return parts
-
-
-def _ppo_group(requests: list[UpdateRequest], inputs: list[tuple[torch.Tensor, torch.Tensor]]) -> list[dict[str, float]]:
-    cfg, terms = requests[0].algo.cfg, requests[0].terms
-    nets = [r.algo.net for r in requests]
-
-    def stacked(key: str) -> torch.Tensor:
-        return torch.stack([r.batch[key] for r in requests])
-
-    x, weight_cols = torch.stack([x for x, _ in inputs]), [c for _, c in inputs]
-    actions, old_logp, old_values = stacked("actions"), stacked("old_logp"), stacked("old_values")
-    advantages, returns = stacked("advantages"), stacked("returns")
-    for r in requests:
-        r.algo.optimizer.zero_grad(set_to_none=True)
-    logits, out = _heads(nets, x, weight_cols)
-    values = nets[0]._value(logits, out)
-    logp_all = torch.log_softmax(logits, dim=-1)
-    logp = logp_all.gather(-1, actions[..., None]).squeeze(-1)
-    entropy = -(logp_all.exp() * logp_all).sum(-1).mean(-1)
-    log_ratio = logp - old_logp  # log π_θ/μ (behaviour) or log π_θ/π_old
-    ratio = log_ratio.exp()
-    adv = advantages
-    if cfg.normalize_advantages and adv.shape[1] > 1:
-        adv = (adv - adv.mean(-1, keepdim=True)) / (adv.std(-1, keepdim=True) + 1e-8)
-    surrogate = torch.max(-adv * ratio, -adv * ratio.clamp(1 - cfg.clip, 1 + cfg.clip))
-    if any(r.batch["weight"] is not None for r in requests):  # a missing weight is 1 (x 1.0 is exact)
-        surrogate = torch.stack([r.batch["weight"] if r.batch["weight"] is not None
-                                 else torch.ones_like(surrogate[0]) for r in requests]) * surrogate
-    policy_loss = surrogate.mean(-1)
-    if cfg.clip_value_loss:
-        clipped = old_values + (values - old_values).clamp(-cfg.clip, cfg.clip)
-        value_loss = 0.5 * torch.max((values - returns) ** 2, (clipped - returns) ** 2).mean(-1)
-    else:
-        value_loss = 0.5 * ((values - returns) ** 2).mean(-1)
-    if terms.critic_only:
-        loss = cfg.value_coef * value_loss
-    else:
-        loss = policy_loss + cfg.value_coef * value_loss - cfg.entropy_coef * entropy
-    extra: dict[str, torch.Tensor] = {}
-    if terms.anchor_coef and not terms.critic_only:
-        with torch.no_grad():
-            anchor_logp = torch.log_softmax(_heads([r.algo.anchor for r in requests], x, weight_cols)[0], -1)
-        extra["anchor_kl"] = (logp_all.exp() * (logp_all - anchor_logp)).sum(-1).mean(-1)
-        loss = loss + terms.anchor_coef * extra["anchor_kl"]
-    if terms.distill_coef and not terms.critic_only:
-        extra["distill_loss"] = -(stacked("llm_probs") * logp_all).sum(-1).mean(-1)
-        loss = loss + terms.distill_coef * extra["distill_loss"]
-    loss.sum().backward()  # each seed's loss reaches only its own weights
-    for r in requests:
-        clip_gradients(r.algo.net.parameters(), cfg.max_grad_norm)
-        r.algo.optimizer.step()
-    with torch.no_grad():
-        columns = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
-                   "approx_kl": ((ratio - 1) - log_ratio).mean(-1),
-                   "clip_fraction": ((ratio - 1).abs() > cfg.clip).float().mean(-1), **extra}
-        rows = {k: v.tolist() for k, v in columns.items()}
-    return [{k: rows[k][i] for k in rows} for i in range(len(requests))]
 
 
 def _layers(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
