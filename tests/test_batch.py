@@ -164,24 +164,39 @@ def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
         assert rundir.computation(b) == "stacked" and rundir.computation(a) == "plain"
 
 
-def test_a_batch_run_resumed_alone_goes_on_exactly(tmp_path, monkeypatch):
-    cfgs = _cfgs("ppo", [0, 1], iterations=4)
-    whole = [(c, rundir.create_run_dir(tmp_path / "whole", f"s{c.seed}", c), False) for c in cfgs]
-    train_together(whole, progress=False)
-    cut = [(c, rundir.create_run_dir(tmp_path / "cut", f"s{c.seed}", c), False) for c in cfgs]
+class _Stop(Exception):
+    pass
+
+
+def _fail_updates(monkeypatch, when):
+    """Fault injection: a seed's update raises ``_Stop`` in the iteration ``when(cfg)`` names."""
     from ihac_cli.methods.base import Method
 
     update = Method.update
 
     def failing(self, algo, state, cfg, iteration, memory):
-        if iteration == 2:
-            raise _Stop
+        if iteration == when(cfg):
+            raise _Stop(f"seed {cfg.seed} broke")
         return (yield from update(self, algo, state, cfg, iteration, memory))
 
     monkeypatch.setattr(Method, "update", failing)
-    with pytest.raises(BatchFailure):
+    return lambda: monkeypatch.setattr(Method, "update", update)
+
+
+def _whole_and_cut(tmp_path, monkeypatch, cfgs, when):
+    """The batch run through, and the same batch stopped where ``when`` says (both trained)."""
+    whole = [(c, rundir.create_run_dir(tmp_path / "whole", f"s{c.seed}", c), False) for c in cfgs]
+    train_together(whole, progress=False)
+    cut = [(c, rundir.create_run_dir(tmp_path / "cut", f"s{c.seed}", c), False) for c in cfgs]
+    restore = _fail_updates(monkeypatch, when)
+    with pytest.raises(BatchFailure) as failed:
         train_together(cut, progress=False)
-    monkeypatch.setattr(Method, "update", update)
+    restore()
+    return whole, cut, failed.value
+
+
+def test_a_batch_run_resumed_alone_goes_on_exactly(tmp_path, monkeypatch):
+    whole, cut, _ = _whole_and_cut(tmp_path, monkeypatch, _cfgs("ppo", [0, 1], iterations=4), lambda cfg: 2)
     for cfg, run_dir, _ in cut:  # each alone now: with the batched computations it began with
         train(cfg, run_dir, resume=True, progress=False)
     for (_, a, _), (_, b, _) in zip(whole, cut, strict=True):
@@ -207,29 +222,10 @@ def test_the_runs_times_are_shares_of_the_batchs(tmp_path):
     assert sum(r["train_time_s"] for r in together) <= wall
 
 
-class _Stop(Exception):
-    pass
-
-
 def test_a_batch_interrupted_mid_run_resumes_exactly(tmp_path, monkeypatch):
-    cfgs = _cfgs("ihac", [0, 1], iterations=6)
-    whole = [(c, rundir.create_run_dir(tmp_path / "whole", f"s{c.seed}", c), False) for c in cfgs]
-    train_together(whole, progress=False)
-    cut = [(c, rundir.create_run_dir(tmp_path / "cut", f"s{c.seed}", c), False) for c in cfgs]
-    from ihac_cli.methods.base import Method
-
-    update = Method.update
-
-    def failing(self, algo, state, cfg, iteration, memory):  # fault injection: each seed dies elsewhere
-        if iteration == (2 if cfg.seed == 0 else 4):
-            raise _Stop
-        return (yield from update(self, algo, state, cfg, iteration, memory))
-
-    monkeypatch.setattr(Method, "update", failing)
-    with pytest.raises(BatchFailure) as failed:
-        train_together(cut, progress=False)
-    assert all(isinstance(e, _Stop) for e in failed.value.failures.values()) and len(failed.value.failures) == 2
-    monkeypatch.setattr(Method, "update", update)
+    whole, cut, failed = _whole_and_cut(tmp_path, monkeypatch, _cfgs("ihac", [0, 1], iterations=6),
+                                        lambda cfg: 2 if cfg.seed == 0 else 4)  # each seed dies elsewhere
+    assert all(isinstance(e, _Stop) for e in failed.failures.values()) and len(failed.failures) == 2
     done = [int(_rows(d / "metrics.csv")[-1]["iteration"]) for _, d, _ in cut]
     assert done == [2, 4]  # the seeds stopped at different iterations
     train_together([(c, d, True) for c, d, _ in cut], progress=False)
@@ -243,18 +239,10 @@ def test_a_batch_interrupted_mid_run_resumes_exactly(tmp_path, monkeypatch):
 def test_a_failing_seed_does_not_stop_its_batch_mates(tmp_path, monkeypatch):
     cfgs = _cfgs("ppo", [0, 1], iterations=4)
     jobs = [(c, rundir.create_run_dir(tmp_path, f"s{c.seed}", c), False) for c in cfgs]
-    from ihac_cli.methods.base import Method
-
-    update = Method.update
-
-    def failing(self, algo, state, cfg, iteration, memory):
-        if cfg.seed == 1 and iteration == 1:
-            raise _Stop("seed 1 broke")
-        return (yield from update(self, algo, state, cfg, iteration, memory))
-
-    monkeypatch.setattr(Method, "update", failing)
+    restore = _fail_updates(monkeypatch, lambda cfg: 1 if cfg.seed == 1 else -1)
     with pytest.raises(BatchFailure, match="seed 1 broke") as failed:
         train_together(jobs, progress=False)
+    restore()
     assert list(failed.value.failures) == [1]
     assert (jobs[0][1] / rundir.RESULT).exists() and not (jobs[1][1] / rundir.RESULT).exists()
 
