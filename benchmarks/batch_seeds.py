@@ -79,9 +79,7 @@ def main() -> None:
     print(f"{args.env} {args.method}, {args.seeds} seeds x {args.iterations} iterations: alone {alone:,.0f} env steps/s, "
           f"together {together:,.0f}; {median:.2f}x fewer process seconds (median of {args.rounds} rounds)")
     if args.json:
-        import subprocess
-
-        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
+        commit = rundir.git_commit()["commit"]
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({"env": args.env, "method": args.method, "llm": args.llm, "seeds": args.seeds,
                                          "iterations": args.iterations, "commit": commit, "rounds": rounds,

@@ -343,11 +343,17 @@ COMPUTATIONS = ("plain", "stacked")
 
 def computation(run_dir: Path) -> str:
     """The run's computation; "plain" where config.json names none (every run before
-    ``--batch-seeds``)."""
+    ``--batch-seeds``). Another value is refused: resuming with a guessed one would round
+    differently from how the run began."""
+    path = Path(run_dir) / CONFIG
     try:
-        return json.loads((Path(run_dir) / CONFIG).read_text()).get("computation", "plain")
-    except (OSError, ValueError):
-        return "plain"
+        kind = json.loads(path.read_text()).get("computation", "plain")
+    except (OSError, ValueError, AttributeError):
+        raise UserError(f"{path} cannot be read as a run's config; restore it from a copy") from None
+    if kind not in COMPUTATIONS:
+        raise UserError(f"{path} names the computation {kind!r}, not one of {', '.join(COMPUTATIONS)}; restore the "
+                        "file from a copy (a run goes on as it began)")
+    return kind
 
 
 def set_computation(run_dir: Path, kind: str) -> None:

@@ -280,3 +280,16 @@ def test_batch_seeds_refuses_a_network_with_encoder_weights(tmp_path):
     assert result.exit_code != 0
     assert "cannot stack Monster's network" in result.output and "Traceback" not in result.output
     assert not any(tmp_path.rglob("config.json"))
+
+
+def test_a_run_naming_an_unknown_computation_is_refused_on_resume(tmp_path):
+    cfg = _cfgs("ppo", [0], iterations=2)[0]
+    run_dir = rundir.create_run_dir(tmp_path, "s0", cfg)
+    train(dataclasses.replace(cfg, iterations=1), run_dir, progress=False)
+    (run_dir / rundir.RESULT).unlink()
+    data = json.loads((run_dir / rundir.CONFIG).read_text())
+    (run_dir / rundir.CONFIG).write_text(json.dumps({**data, "computation": "fused"}))
+    with pytest.raises(UserError, match="computation 'fused'"):
+        train(cfg, run_dir, resume=True, progress=False)
+    result = runner.invoke(app, ["train", "--resume", str(run_dir)])
+    assert result.exit_code != 0 and "computation 'fused'" in result.output and "Traceback" not in result.output

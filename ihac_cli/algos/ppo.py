@@ -33,6 +33,11 @@ def mixture(pi_theta: torch.Tensor, pi_llm: torch.Tensor, lam: float) -> torch.T
     return (1.0 - lam) * pi_theta + lam * pi_llm
 
 
+def mixes(llm_probs: torch.Tensor | None, lam: float | torch.Tensor) -> bool:
+    """Whether actions come from a mixture with the teacher (a per-env λ column always does)."""
+    return llm_probs is not None and (isinstance(lam, torch.Tensor) or lam > 0)
+
+
 def sample(probs: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
     """One action per row, drawn as ``torch.multinomial(probs, 1, generator=generator)`` draws
     it (the exponential race: argmax p / q, q ~ Exp(1)), with the same draws of the generator
@@ -79,7 +84,8 @@ class UpdateRequest(NamedTuple):
     terms: Terms
 
 
-#: A generator that yields ``ActRequest``s, is sent ``PPO.act``'s answers and returns its result.
+#: A generator that yields ``ActRequest``s and ``UpdateRequest``s, is sent their answers
+#: (``run_plain``, ``stacked.run_stacked``, ``batch.train_together``) and returns its result.
 Rollout = Generator[ActRequest | UpdateRequest, Any, Any]
 
 
@@ -241,7 +247,7 @@ class PPO:
         logits, values = self.net.forward_encoded(enc)
         logp_all = torch.log_softmax(logits, dim=-1)
         behaviour_all = logp_all
-        if llm_probs is not None and (isinstance(lam, torch.Tensor) or lam > 0):
+        if mixes(llm_probs, lam):
             behaviour_all = torch.log(mixture(logp_all.exp(), llm_probs, lam))
         actions = sample(behaviour_all.exp(), self.sampler)
         logp = logp_all.gather(-1, actions[:, None]).squeeze(-1)
@@ -258,7 +264,7 @@ class PPO:
         """Step the envs until the iteration's steps or episodes are in; returns their
         ``EpisodeStats``. A generator: for each step's actions it yields an ``ActRequest`` and
         is sent ``act``'s answer, so that a driver may answer several seeds' requests with one
-        stacked forward (``algos/stacked.py``) or each alone (``run_alone``). ``teacher_acts``,
+        stacked forward (``algos/stacked.py``) or each alone (``run_plain``). ``teacher_acts``,
         a function of the rollout state giving a bool per env, hands those envs' steps to the
         teacher alone (asked only for them) and the rest to the student; otherwise actions come
         from the mixture with ``lam``."""

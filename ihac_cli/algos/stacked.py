@@ -23,7 +23,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .networks import SPARSE_INPUT_SHARE, ActorCritic
-from .ppo import ActRequest, Rollout, UpdateRequest, minibatch_step, mixture
+from .ppo import ActRequest, Rollout, UpdateRequest, minibatch_step, mixes, mixture
 
 
 def stackable(encoder: Any) -> bool:
@@ -50,7 +50,7 @@ def run_stacked(steps: Rollout) -> Any:
         return done.value
 
 
-def _padded_length(count: int, inputs: int) -> int:
+def _padded_length(count: int) -> int:
     """A seed's column list is padded to a power of two of its own count (at least
     ``_MIN_PADDED``): its products' kernel then depends on its own inputs alone."""
     return max(_MIN_PADDED, 1 << (count - 1).bit_length())
@@ -72,7 +72,7 @@ def _update_inputs(request: UpdateRequest) -> tuple[torch.Tensor, torch.Tensor]:
     x = enc.reshape(b, -1) if net.enc.elementwise else net.enc.features(enc)
     inputs = x.shape[1]
     nonzero = x.any(0).bool()
-    length = _padded_length(int(nonzero.sum()), inputs)
+    length = _padded_length(int(nonzero.sum()))
     if length >= inputs:  # every column, in order
         index = torch.arange(inputs)
     else:
@@ -183,7 +183,7 @@ class StackedActor:
         columns = torch.split(nonzero.nonzero()[:, 1], counts_list)
         padded = torch.cat([x, x.new_zeros(k, n, 1)], 2)
         weights = self._stacked(requests)
-        lengths = [_padded_length(c, inputs) for c in counts_list]
+        lengths = [_padded_length(c) for c in counts_list]
         groups = {length: [i for i in range(k) if lengths[i] == length] for length in sorted(set(lengths))}
         hidden: list[torch.Tensor | None] = [None, None]
         for length, members in groups.items():
@@ -254,8 +254,7 @@ class StackedActor:
         values = net._value(logits, out)
         logp_all = torch.log_softmax(logits, dim=-1)
         behaviour_all = logp_all
-        mixed = [k for k, r in enumerate(requests)
-                 if r.llm_probs is not None and (isinstance(r.lam, torch.Tensor) or r.lam > 0)]
+        mixed = [k for k, r in enumerate(requests) if mixes(r.llm_probs, r.lam)]
         if mixed:  # each seed's own λ, as PPO.act computes it
             behaviour_all = logp_all.clone()
             for k in mixed:
