@@ -9,6 +9,11 @@ into a fresh prompt cache, then exports that cache as one set.
 
     python scripts/make_answer_sets.py --out ihac_cli/data/answers/smollm2-135m.jsonl.gz
 
+``--offering all`` asks with every task's full option list instead of the applicable ones
+(``options_offered=all``; the tasks without a full list, TwoDoorKey, are left out):
+
+    python scripts/make_answer_sets.py --offering all --out ihac_cli/data/answers/smollm2-135m-all.jsonl.gz
+
 The same script makes a set from any model: --llm openai --llm-base-url ... --llm-model ...
 """
 
@@ -20,6 +25,7 @@ import tempfile
 from pathlib import Path
 
 from ihac_cli.envs import get_task
+from ihac_cli.envs.base import OFFERINGS
 from ihac_cli.llm.answers import export_answers
 from ihac_cli.llm.gateway import Gateway, LLMSettings
 
@@ -49,6 +55,8 @@ def main() -> None:
     ap.add_argument("--llm-model", default=None)
     ap.add_argument("--llm-base-url", default=None)
     ap.add_argument("--sample-seeds", default="", help="sample-mode answers for these run seeds, e.g. 0,1,2,3,4")
+    ap.add_argument("--offering", choices=OFFERINGS, default="applicable",
+                    help="the option lists asked: the state's applicable ones, or the task's full list")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as cache:
         common = {"backend": args.llm, "model": args.llm_model, "base_url": args.llm_base_url, "cache_dir": cache}
@@ -56,9 +64,12 @@ def main() -> None:
         backend = score.backend  # one model in memory for every gateway
         for name in VOCAB:
             task = get_task(name)
+            if args.offering == "all" and not task.all_labels:
+                print(f"{name}: left out, it has no full option list", flush=True)
+                continue
             texts = state_texts(name)
             for text in texts:
-                labels = task.text_options(text)
+                labels = task.offered_labels(text, args.offering)
                 for style in ("ihac", "baseline"):
                     score.option_distribution(task, text, labels, template=style)
                 for seed in [int(x) for x in args.sample_seeds.split(",") if x.strip()]:

@@ -119,10 +119,13 @@ def test_a_prompt_missing_from_the_set_is_an_error_or_uniform(made, tmp_path):
     assert uniform.exit_code == 0, uniform.output
 
 
-@pytest.mark.parametrize("name", ["SimpleDoorKey", "TwoDoorKey", "KeyInBox", "RandomBoxKey"])
-def test_the_shipped_set_answers_every_state_of_the_task(name):
+@pytest.mark.parametrize(("name", "offering"), [(n, "applicable") for n in ("SimpleDoorKey", "TwoDoorKey", "KeyInBox",
+                                                                          "RandomBoxKey")]
+                         + [(n, "all") for n in ("SimpleDoorKey", "KeyInBox", "RandomBoxKey")])
+def test_the_shipped_set_answers_every_state_of_the_task(name, offering):
     """Every state text met by random and expert-driven episodes is in the shipped set, for
-    both prompts in score mode (IHAC, LLM×HRL, the variants): runs with it never load the model."""
+    both prompts in score mode (IHAC, LLM×HRL, the variants): runs with it never load the model.
+    ``smollm2-135m-all`` does the same for the full option lists (``options_offered=all``)."""
     import numpy as np
 
     from ihac_cli.envs import get_task
@@ -131,7 +134,8 @@ def test_the_shipped_set_answers_every_state_of_the_task(name):
 
     task = get_task(name)
     asks = [("score", "ihac", 0), ("score", "baseline", 0)]
-    gateways = [(Gateway(LLMSettings(backend="answers:smollm2-135m", mode=m, seed=s, cache_dir=None)), style)
+    answers = "answers:smollm2-135m" + ("-all" if offering == "all" else "")
+    gateways = [(Gateway(LLMSettings(backend=answers, mode=m, seed=s, cache_dir=None)), style)
                 for m, style, s in asks]
     env, rng, expert = task.make_env(), np.random.default_rng(0), expert_chooser(task)
     seen = set()
@@ -142,7 +146,7 @@ def test_the_shipped_set_answers_every_state_of_the_task(name):
             text = task.trans(obs)
             if text not in seen:
                 seen.add(text)
-                labels = [o.label for o in task.options(obs)]
+                labels = [o.label for o in task.offered(obs, offering)]
                 for gw, style in gateways:
                     dist = gw.option_distribution(task, text, labels, template=style)
                     assert abs(dist.sum() - 1) < 1e-9
