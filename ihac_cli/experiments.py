@@ -65,22 +65,35 @@ def experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, 
 FLAGGED = ("mixture_ratio", "llm_mode", "options_offered")
 
 
+def _asks_a_model(config: dict[str, Any]) -> bool:
+    """Whether the run's teacher is a model asked about Trans's text: not PPO (no teacher) and
+    not the oracle, whose one-hot expert option is the same whatever else is offered."""
+    from .methods import switches_of
+
+    sw = switches_of(config)
+    return sw is not None and sw.llm and config.get("llm_backend") != ORACLE
+
+
 def flagged(config: dict[str, Any]) -> str:
     from .config import TrainConfig
     from .methods import get_method, switches_of
 
     sw = switches_of(config)
-    asks = sw is not None and sw.llm and config.get("llm_backend") != ORACLE  # PPO and the oracle: no mode
+    asks = _asks_a_model(config)  # PPO and the oracle: no mode, no offering
+    default = defaults_of(config) or {}
 
     def effective(field: str, value: Any) -> Any:
         if field == "llm_mode":  # "" is the method's own mode
             return (value or get_method(config["method"]).llm_mode(sw)) if asks else ""
-        if field == "options_offered":  # a method that never asks is offered nothing
-            return value if sw is None or sw.llm else ""
+        if field == "options_offered":
+            return value if asks else ""
         return value
 
+    def default_of(field: str) -> Any:  # the task's own default (Crafter offers all), else the field's
+        return default.get(field, getattr(TrainConfig, field)) if field == "options_offered" else getattr(TrainConfig, field)
+
     return ", ".join(f"{f}={config[f]}" for f in FLAGGED
-                     if f in config and effective(f, config[f]) != effective(f, getattr(TrainConfig, f)))
+                     if f in config and effective(f, config[f]) != effective(f, default_of(f)))
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.
@@ -101,8 +114,10 @@ def defaults_of(config: dict[str, Any]) -> dict[str, Any] | None:
 
 
 def is_default(config: dict[str, Any], default: dict[str, Any] | None) -> bool:
-    return default is not None and all(config.get(f) == default.get(f)
-                                       for f in (set(config) | set(default)) - SHOWN_APART)
+    if default is None:
+        return False
+    ignored = SHOWN_APART if _asks_a_model(config) else SHOWN_APART | {"options_offered"}  # see _asks_a_model
+    return all(config.get(f) == default.get(f) for f in (set(config) | set(default)) - ignored)
 
 
 def setting_label(config: dict[str, Any], varying: list[str]) -> str:

@@ -54,6 +54,13 @@ def _states(task, n=40, seed=0):
 def test_the_default_is_applicable_and_reproduces_older_records():
     assert TrainConfig().options_offered == "applicable" and "options_offered" in ADDED_FIELDS
     assert resolve_config(env="MSP", method="llmxhrl", options_offered="all").options_offered == "all"
+    # The paper's offering is each task's default: all 11 on Crafter (its prompts list them all,
+    # for every method), the state's own elsewhere; --set still chooses.
+    assert {m: resolve_config(env="MSP", method=m).options_offered for m in ("ihac", "llmxhrl", "llm4teach")} == \
+        dict.fromkeys(("ihac", "llmxhrl", "llm4teach"), "all")
+    assert resolve_config(env="MSP", method="llmxhrl", options_offered="applicable").options_offered == "applicable"
+    assert resolve_config(env="SDK", method="llmxhrl").options_offered == "applicable"
+    assert resolve_config(env="LC", method="llmxhrl").options_offered == "applicable"
     with pytest.raises(UserError, match="options_offered must be applicable or all"):
         resolve_config(env="SDK", options_offered="some")
 
@@ -129,3 +136,9 @@ def test_a_run_offered_all_records_it_and_the_report_names_it(tmp_path):
     default = dataclasses.asdict(resolve_config(method="llmxhrl"))
     assert _flagged(default) == "" and _flagged({**dataclasses.asdict(resolve_config(method="ppo")),
                                                   "options_offered": "all"}) == ""
+    # Against the task's own default: a Crafter run offered the applicable options is named, a
+    # default one is not; the oracle's one-hot expert option is the same either way.
+    crafter = dataclasses.asdict(resolve_config(env="MSP", method="llmxhrl"))
+    assert _flagged(crafter) == "" and _flagged({**crafter, "options_offered": "applicable"}) == \
+        "options_offered=applicable"
+    assert _flagged({**crafter, "options_offered": "applicable", "llm_backend": "oracle"}) == ""

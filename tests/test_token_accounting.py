@@ -106,5 +106,7 @@ def test_the_committed_records_are_accounted_four_ways():
     rows = {r["method"]: r for r in build(root, None)["tables"]["token-accounting"]}
     assert set(rows) == {"IHAC", "LLM4Teach", "LLMxHRL"}
     assert all(3.4 < float(r["calls_per_query"]) < 3.8 and r["calls"] == "derived" for r in rows.values())
-    assert rows["LLMxHRL"]["paper_x"] == "52.3" and rows["LLM4Teach"]["setting"] == "llm_mode=score"
+    # Made before Crafter's default became the paper's offering (all 11): named as applicable.
+    assert rows["LLMxHRL"]["paper_x"] == "52.3" and rows["LLM4Teach"]["setting"] == \
+        "llm_mode=score, options_offered=applicable"
     assert 1.4 < float(rows["LLMxHRL"]["sent_x"]) < 1.7 and float(rows["LLMxHRL"]["paper_calls_x"]) > 10

@@ -33,7 +33,11 @@ MAX_STEPS = 512  # Table 7 (upstream's default is 10,000)
 
 #: Table 6/7 and Moon et al. 2023 (configs/ppo_ad.yaml) beyond what paper-hparams.csv maps:
 #: γ 0.95, GAE λ 0.65, 8 minibatches of the 8 x 512 steps; the CPU-sized symbolic network.
-PRESET = {"gamma": 0.95, "gae_lambda": 0.65, "minibatch_size": 512, "encoder": "crafter-local", "hidden": 256}
+#: The teacher is offered all 11 options: the paper's Crafter prompts (appendix B.4) list all
+#: 11 in every state, and its methods share one Trans (appendix A); §4.4 bills LLM×HRL 11
+#: calls per step for it.
+PRESET = {"gamma": 0.95, "gae_lambda": 0.65, "minibatch_size": 512, "encoder": "crafter-local", "hidden": 256,
+          "options_offered": "all"}
 #: ``--set network=impala``: the paper's network (Moon et al. 2023: IMPALA CNN on pixels,
 #: 1024 hidden units) and PPG's auxiliary phase every 8 iterations (Table 6). A GPU's work.
 NETWORKS = {"impala": {"encoder": "impala", "hidden": 1024, "aux_every": 8}}
