@@ -1,7 +1,7 @@
-"""``options_offered``: the teacher offered the options that can act in a state (default, what
-every earlier run did) or the task's full list (the paper's LLM×HRL on Crafter: all 11), with
-ActionNet semantics for an option the state does not offer, and one line where a task has no
-full list."""
+"""``options_offered``: the teacher offered the options that can act in a state (MiniGrid's and
+NetHack's default, what every earlier run did) or the task's full list (Crafter's default, the
+paper's: all 11), with ActionNet semantics for an option the state does not offer, and one line
+where a task has no full list."""
 
 import dataclasses
 import json
@@ -51,7 +51,7 @@ def _states(task, n=40, seed=0):
     return out
 
 
-def test_the_default_is_applicable_and_reproduces_older_records():
+def test_the_default_is_the_papers_offering_and_older_records_read_as_applicable():
     assert TrainConfig().options_offered == "applicable" and "options_offered" in ADDED_FIELDS
     assert resolve_config(env="MSP", method="llmxhrl", options_offered="all").options_offered == "all"
     # The paper's offering is each task's default: all 11 on Crafter (its prompts list them all,
@@ -115,6 +115,18 @@ def test_minigrid_offers_its_full_list_and_an_option_without_its_object_explores
                 assert np.array_equal(act, minigrid_skills._explore(view))
         assert task.offered_labels(task.trans(obs), "all") == list(task.all_labels)
         assert task.offered(obs) == task.options(obs)
+
+
+@pytest.mark.parametrize("env", ["MSP", "SDK", "KIB", "RBK"])
+def test_the_oracle_teaches_the_same_whatever_is_offered(env):
+    """Its one-hot expert option is among the applicable ones, and an option of the full list
+    is the state's own where the state offers it: the report need not tell oracle runs apart."""
+    from ihac_cli.llm.oracle import Oracle
+
+    task = get_task(env)
+    applicable, full = (Teacher(task, Oracle(), offering=o) for o in ("applicable", "all"))
+    for obs in _states(task, n=150):
+        assert np.array_equal(applicable.action_probs(obs), full.action_probs(obs))
 
 
 def test_a_run_offered_all_records_it_and_the_report_names_it(tmp_path):
