@@ -150,8 +150,18 @@ def paper_frame() -> pd.DataFrame:
 
 
 def one_setting(g: pd.DataFrame) -> pd.DataFrame | None:
-    """A method's runs in one setting: its only one, else its default one (None if neither)."""
+    """A method's runs in one setting: its only one, else its default one, else the one setting
+    at the defaults in every field where its settings differ (a grid's runs share fields that
+    ``ihac train`` leaves elsewhere, e.g. ``llm_on_miss``: none is exactly the default, yet one
+    is the experiment's own beside a variant of it). None if there is no such one."""
     if g["setting"].nunique() == 1:
         return g
-    default = [s for s in g["setting"].unique() if is_default(json.loads(s), defaults_of(json.loads(s)))]
+    configs = {s: json.loads(s) for s in g["setting"].unique()}
+    default = [s for s, c in configs.items() if is_default(c, defaults_of(c))]
+    if not default:
+        varying = {f for f in set().union(*configs.values()) - SHOWN_APART
+                   if len({json.dumps(c.get(f)) for c in configs.values()}) > 1}
+        default = [s for s, c in configs.items()
+                   if (d := defaults_of(c)) is not None and all(c.get(f) == d.get(f) for f in varying)]
+        default = default if len(default) == 1 else []
     return g[g["setting"] == default[0]] if default else None

@@ -505,3 +505,25 @@ def test_the_crafter_score_is_hafners_geometric_mean_per_run_then_over_seeds():
         assert row["crafter_score_%"] == f"{np.mean(scores):.2f} ± {np.std(scores):.2f}"
     ihac = next(r for r in table if r["method"] == "IHAC")
     assert ihac["paper_crafter_score_%"].startswith("58.97")  # from the paper's mean rates
+
+
+def test_a_grid_setting_beside_its_variant_is_the_methods_own():
+    """A grid's runs share a field ``ihac train`` leaves elsewhere (Table 1 embedded's
+    ``llm_on_miss = ask:local``), so none is exactly the default; beside a variant of it (the same
+    grid offered all options) the one at the defaults where the two differ is the method's
+    setting for the comparisons, and two variants with no such one give none."""
+    import dataclasses
+
+    import pandas as pd
+
+    from ihac_cli.config import resolve_config
+    from ihac_cli.experiments import one_setting
+    from ihac_cli.results import setting_of
+
+    grid = dataclasses.asdict(resolve_config(env="SimpleDoorKey", method="llmxhrl", iterations=2,
+                                             llm_backend="answers:smollm2-135m", llm_on_miss="ask:local"))
+    own, offered_all, faster = (setting_of({**grid, **edit}) for edit in
+                                ({}, {"options_offered": "all"}, {"learning_rate": 0.01}))
+    frame = pd.DataFrame({"setting": [own, own, offered_all], "seed": [0, 1, 0]})
+    assert one_setting(frame)["seed"].tolist() == [0, 1]
+    assert one_setting(pd.DataFrame({"setting": [offered_all, faster], "seed": [0, 0]})) is None
