@@ -114,7 +114,7 @@ class TrainConfig:
     teacher_noise: float = 0.0  # noise in the teacher's option distribution (the teacher-noise studies) ...
     teacher_noise_kind: str = "uniform"  # ... uniform (mixed in) | systematic (confidently wrong on a share of prompts)
     # The options the teacher is offered in a state: applicable (those that can act there) | all (the
-    # task's full list; refused where a task has none). Crafter's preset: all, as the paper's prompts
+    # task's full list; refused where a task has none). Crafter's preset offers all, as the paper's prompts do
     options_offered: str = "applicable"
     llm_backend: str = "local"  # teacher: local | openai | oracle | answers:FILE (a teacher answer set)
     llm_allow_insecure: bool = False  # openai: allow an API key over plain HTTP to a host off loopback
