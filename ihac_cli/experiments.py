@@ -49,8 +49,7 @@ def experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, 
     for k, group in groups:
         settings = {s: g for s, g in group.groupby("setting", sort=False)}
         configs = {s: json.loads(s) for s in settings}
-        varying = sorted(f for f in set().union(*configs.values()) - SHOWN_APART
-                         if len({json.dumps(c.get(f)) for c in configs.values()}) > 1)
+        varying = _varying(configs.values())
         labelled = [(flagged(configs[s]) if len(settings) == 1 else setting_label(configs[s], varying), g)
                     for s, g in settings.items()]
         for label, g in sorted(labelled, key=lambda lg: (lg[1]["iterations"].iloc[0], lg[0] != "default", lg[0])):
@@ -80,7 +79,7 @@ def flagged(config: dict[str, Any]) -> str:
 
     sw = switches_of(config)
     asks = _asks_a_model(config)  # PPO and the oracle: no mode, no offering
-    default = defaults_of(config) or {}
+    default = defaults_of(config) or {}  # the task's own defaults (Crafter offers all options)
 
     def effective(field: str, value: Any) -> Any:
         if field == "llm_mode":  # "" is the method's own mode
@@ -89,11 +88,14 @@ def flagged(config: dict[str, Any]) -> str:
             return value if asks else ""
         return value
 
-    def default_of(field: str) -> Any:  # the task's own default (Crafter offers all), else the field's
-        return default.get(field, getattr(TrainConfig, field)) if field == "options_offered" else getattr(TrainConfig, field)
+    return ", ".join(f"{f}={config[f]}" for f in FLAGGED if f in config
+                     and effective(f, config[f]) != effective(f, default.get(f, getattr(TrainConfig, f))))
 
-    return ", ".join(f"{f}={config[f]}" for f in FLAGGED
-                     if f in config and effective(f, config[f]) != effective(f, default_of(f)))
+
+def _varying(configs: Any) -> list[str]:
+    """The fields (bar those shown apart) in which these settings' configs differ."""
+    configs = list(configs)
+    return sorted(f for f in set().union(*configs) - SHOWN_APART if len({json.dumps(c.get(f)) for c in configs}) > 1)
 
 
 #: Fields the tables show in columns of their own, so setting labels leave them out.
@@ -159,8 +161,7 @@ def one_setting(g: pd.DataFrame) -> pd.DataFrame | None:
     configs = {s: json.loads(s) for s in g["setting"].unique()}
     default = [s for s, c in configs.items() if is_default(c, defaults_of(c))]
     if not default:
-        varying = {f for f in set().union(*configs.values()) - SHOWN_APART
-                   if len({json.dumps(c.get(f)) for c in configs.values()}) > 1}
+        varying = _varying(configs.values())
         default = [s for s, c in configs.items()
                    if (d := defaults_of(c)) is not None and all(c.get(f) == d.get(f) for f in varying)]
         default = default if len(default) == 1 else []
