@@ -195,7 +195,8 @@ def build_net(cfg: TrainConfig, task: Task) -> ActorCritic:
     probe = task.make_env()
     shape = probe.observation_space.shape
     probe.close()
-    return ActorCritic(shape, task.n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
+    return ActorCritic(shape, task.n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic,
+                       aux_head=cfg.aux_every > 0)
 
 
 def load_weights(path: Path, net: torch.nn.Module) -> int | None:
@@ -208,7 +209,13 @@ def load_weights(path: Path, net: torch.nn.Module) -> int | None:
         raise UserError(f"checkpoint {path} cannot be read as weights ({exc.__class__.__name__}); "
                         "it was not written by 'ihac train'") from None
     try:
-        net.load_state_dict(net_state)
+        # A run made before PPG's auxiliary value head existed: that head never acts, so its
+        # policy plays the same without it.
+        older = getattr(net, "aux_value", None) is not None and isinstance(net_state, dict) and not any(
+            k.startswith("aux_value.") for k in net_state)
+        net.load_state_dict(net_state, strict=not older)
+        if older and set(net.state_dict()) - set(net_state) != {"aux_value.weight", "aux_value.bias"}:
+            raise RuntimeError("missing weights beyond the auxiliary value head")
     except (RuntimeError, TypeError) as exc:
         raise UserError(f"checkpoint {path} does not fit the run's network ({str(exc).splitlines()[0]})") from None
     return state.get("iteration")

@@ -60,8 +60,9 @@ def experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, 
 #: Fields named in a setting's label wherever they leave their default, even where a key has
 #: one setting: they change what a method is, so its rows must not pass for the default's
 #: (``llm_mode``: how the teacher is asked, e.g. LLM4Teach scored instead of sampled;
-#: ``options_offered``: which options it is offered, e.g. LLM×HRL all of Crafter's 11).
-FLAGGED = ("mixture_ratio", "llm_mode", "options_offered")
+#: ``options_offered``: which options it is offered, e.g. LLM×HRL all of Crafter's 11;
+#: ``aux_phase``: set by ``results.collect`` on runs whose auxiliary phase predates PPG's value head).
+FLAGGED = ("mixture_ratio", "llm_mode", "options_offered", "aux_phase")
 
 
 def _asks_a_model(config: dict[str, Any]) -> bool:
@@ -89,7 +90,7 @@ def flagged(config: dict[str, Any]) -> str:
         return value
 
     return ", ".join(f"{f}={config[f]}" for f in FLAGGED if f in config
-                     and effective(f, config[f]) != effective(f, default.get(f, getattr(TrainConfig, f))))
+                     and effective(f, config[f]) != effective(f, default.get(f, getattr(TrainConfig, f, None))))
 
 
 def _varying(configs: Any) -> list[str]:

@@ -44,7 +44,7 @@ from .runstate import RunProgress, RunState
 METRIC_COLUMNS = [
     "iteration", "phase", "env_steps", "episodes", "iter_episodes", "mean_return", "success_rate",
     "mean_length", "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "distill_loss",
-    "il_policy_kl", "il_td_loss", "refit_value_loss", "anchor_kl", "aux_value_loss", "aux_kl", "lambda", "distill_coef",
+    "il_policy_kl", "il_td_loss", "refit_value_loss", "anchor_kl", "aux_value_loss", "aux_head_loss", "aux_kl", "lambda", "distill_coef",
     *(f"llm_{c}" for c in LEDGER_COLUMNS), "steps_per_second", "time_s",
 ]
 EVAL_COLUMNS = ["iteration", "env_steps", "episodes", "avg_steps", "std_steps", "avg_steps_success", "avg_return",
@@ -211,6 +211,9 @@ def _result(cfg: TrainConfig, method: Any, run: RunState, final_test: dict[str, 
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
+        # The auxiliary phase's form: runs with aux_every whose record lacks it came before PPG's
+        # value head (the report sets them apart).
+        "aux_phase": "ppg" if cfg.aux_every else None,
         "teacher": teacher.source.name if teacher is not None else None,
         "llm": prog.ledger or Ledger().totals(),
         "llm_on_miss": cfg.llm_on_miss if cfg.llm_backend.startswith("answers:") else None,  # llm.misses: uniform

@@ -27,9 +27,10 @@ IHAC_REMEDIES = ["--method", "ihac", "--llm", "oracle", "--set", "pretrain_fract
                  "--set", "critic_refit_epochs=2", "--set", "anchor_kl_coef=0.5", "--set", "anchor_kl_iterations=20",
                  "--set", "teacher_noise=0.3", "--set", "teacher_noise_kind=systematic"]
 
-# Crafter: pickled envs mid-episode, fixed-length rollouts, IHAC with the oracle.
+# Crafter: pickled envs mid-episode, fixed-length rollouts, IHAC with the oracle, PPG's
+# auxiliary phase (its kept rollouts and its own Adam state go through the checkpoints).
 CRAFTER = ["--env", "MSP", "--method", "ihac", "--llm", "oracle", "--set", "steps_per_iteration=16",
-           "--set", "pretrain_fraction=0.2"]
+           "--set", "pretrain_fraction=0.2", "--set", "aux_every=3", "--set", "aux_epochs=2"]
 
 # NetHack: NLE envs cannot be pickled; the checkpoint replays each game from its seeds.
 NETHACK = ["--env", "Monster", "--method", "ihac", "--llm", "oracle", "--set", "pretrain_fraction=0.2"]

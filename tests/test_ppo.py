@@ -95,8 +95,8 @@ def test_ppg_auxiliary_phase_runs_every_n_iterations_and_keeps_the_policy_close(
             with torch.no_grad():
                 after = torch.log_softmax(algo.net.forward_encoded(obs)[0], -1)
             kl = (before.exp() * (before - after)).sum(-1).mean().item()
-            assert np.isfinite(aux["aux_value_loss"]) and 0 <= aux["aux_kl"] < 0.1 and kl < 0.1
-    assert seen == [[], ["aux_kl", "aux_value_loss"], [], ["aux_kl", "aux_value_loss"]]
+            assert np.isfinite(aux["aux_value_loss"]) and -1e-6 < aux["aux_kl"] < 0.1 and kl < 0.1
+    assert seen == [[], ["aux_head_loss", "aux_kl", "aux_value_loss"], [], ["aux_head_loss", "aux_kl", "aux_value_loss"]]
     assert algo.aux_store == []
     algo.collect(envs, state)
     algo.update()
@@ -104,6 +104,52 @@ def test_ppg_auxiliary_phase_runs_every_n_iterations_and_keeps_the_policy_close(
     restored = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3)
     restored.load_state_dict(algo.state_dict())
     assert len(restored.aux_store) == 1 and torch.equal(restored.aux_store[0][0], algo.aux_store[0][0])
+
+
+def test_ppg_auxiliary_phase_distills_the_value_into_the_actors_own_layer_with_its_own_adam():
+    """PPG's point: value features reach the policy's layer (the actor's auxiliary head learns
+    the returns through it) while the policy stays put; PPO's Adam moments are not touched by
+    the phase, and PPO's updates leave the auxiliary head alone."""
+    # Returns that depend on the observation (the step count), so that a value head can learn them.
+    cfg, envs, algo, state = _toy(AlwaysTruncated, 2, trajectories_per_iteration=8, aux_every=1, aux_epochs=20,
+                                  minibatch_size=8, learning_rate=1e-2)
+    algo.collect(envs, state)
+    head = [t.clone() for t in algo.net.aux_value.parameters()]
+    algo.update()
+    assert all(torch.equal(a, b) for a, b in zip(head, algo.net.aux_value.parameters()))
+    moments = {k: {n: t.clone() for n, t in v.items() if torch.is_tensor(t)}
+               for k, v in algo.optimizer.state_dict()["state"].items()}
+    actor_first = algo.net.actor[0].weight.clone()
+    obs, returns = algo.buffer.flat("obs").clone(), algo.buffer.flat("returns").clone()
+    with torch.no_grad():
+        head_before = 0.5 * ((algo.net.forward_aux(obs)[2] - returns) ** 2).mean().item()
+    aux = algo.auxiliary()
+    with torch.no_grad():
+        head_after = 0.5 * ((algo.net.forward_aux(obs)[2] - returns) ** 2).mean().item()
+    assert head_after < 0.5 * head_before, (head_before, head_after)
+    assert not torch.equal(actor_first, algo.net.actor[0].weight)  # the policy's own layer learned
+    assert aux["aux_kl"] < 0.05
+    after = algo.optimizer.state_dict()["state"]
+    assert all(torch.equal(t, after[k][n]) for k, v in moments.items() for n, t in v.items())
+
+
+def test_a_checkpoint_from_before_the_auxiliary_head_is_refused_on_resume_and_read_by_eval(tmp_path):
+    from ihac_cli.errors import UserError
+    from ihac_cli.evaluate import load_weights
+
+    cfg, envs, algo, state = _toy(ContextBandit, 2, trajectories_per_iteration=16, aux_every=2)
+    old = algo.state_dict()
+    old.pop("aux_optimizer")
+    old["net"] = {k: v for k, v in old["net"].items() if not k.startswith("aux_value.")}
+    with pytest.raises(UserError, match="before PPG's auxiliary value head"):
+        PPO(cfg, (2, 2, 4), 6, max_episode_steps=3).load_state_dict(old)
+    torch.save({"net": old["net"], "iteration": 3}, tmp_path / "w.pt")
+    net = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3).net
+    assert load_weights(tmp_path / "w.pt", net) == 3
+    assert torch.equal(net.actor[0].weight, algo.net.actor[0].weight)
+    torch.save({"net": {k: v for k, v in old["net"].items() if not k.startswith("critic.")}}, tmp_path / "x.pt")
+    with pytest.raises(UserError, match="does not fit"):
+        load_weights(tmp_path / "x.pt", net)
 
 
 @pytest.mark.parametrize("mode", ["decoupled", "student", "behaviour"])

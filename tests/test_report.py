@@ -527,3 +527,27 @@ def test_a_grid_setting_beside_its_variant_is_the_methods_own():
     frame = pd.DataFrame({"setting": [own, own, offered_all], "seed": [0, 1, 0]})
     assert one_setting(frame)["seed"].tolist() == [0, 1]
     assert one_setting(pd.DataFrame({"setting": [offered_all, faster], "seed": [0, 0]})) is None
+
+
+def test_runs_with_an_auxiliary_phase_from_before_ppgs_value_head_are_a_setting_of_their_own(tmp_path):
+    """The committed critic-only records (made at da7c176) and the same runs marked as PPG's
+    (result.json's aux_phase, which today's runs write) are never averaged together; the older
+    are named so even alone."""
+    import shutil
+    from pathlib import Path
+
+    from ihac_cli.results import load_runs
+
+    old = Path(__file__).resolve().parent.parent / "results" / "crafter-1m-critic-aux"
+    shutil.copytree(old, tmp_path / "old")
+    shutil.copytree(old, tmp_path / "new")
+    for result in (tmp_path / "new").rglob("result.json"):
+        result.write_text(json.dumps({**json.loads(result.read_text()), "aux_phase": "ppg"}))
+    both = load_runs(tmp_path)
+    assert len(both) == 4 and both.groupby(["method", "setting"]).ngroups == 4
+    out = tmp_path / "out"
+    assert runner.invoke(app, ["report", "--runs", str(tmp_path / "old"), "--out", str(out)]).exit_code == 0
+    rows = list(csv.DictReader((out / "crafter.csv").open()))
+    assert {r["setting"] for r in rows} == {"aux_phase=critic-only"}
+    assert runner.invoke(app, ["report", "--runs", str(tmp_path / "new"), "--out", str(out)]).exit_code == 0
+    assert {r["setting"] for r in csv.DictReader((out / "crafter.csv").open())} == {""}

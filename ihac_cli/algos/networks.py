@@ -38,10 +38,11 @@ def _layer(inp: int, out: int, std: float) -> nn.Linear:
 
 
 class ActorCritic(nn.Module):
-    """Actor: embedding -> 64 -> ReLU -> action logits. Critic: embedding -> 64 -> ReLU -> V(s)."""
+    """Actor: embedding -> 64 -> ReLU -> action logits. Critic: embedding -> 64 -> ReLU -> V(s).
+    With ``aux_head``, PPG's auxiliary value head on the actor's hidden layer (``forward_aux``)."""
 
     def __init__(self, obs_shape: tuple[int, ...], n_actions: int, hidden: int = 64, encoder: str = "ego",
-                 critic: str = "v"):
+                 critic: str = "v", aux_head: bool = False):
         super().__init__()
         self.encoder, self.critic_kind = encoder, critic
         # An encoder with parameters (an nn.Module) becomes a submodule: it trains with the heads.
@@ -51,6 +52,11 @@ class ActorCritic(nn.Module):
         # critic "q": Q(s, ·) over the actions (IHAC's eq. 1); PPO then uses V = Σ_a π(a|s) Q(s, a).
         self.critic = nn.Sequential(_layer(inputs, hidden, np.sqrt(2)), nn.ReLU(),
                                     _layer(hidden, n_actions if critic == "q" else 1, 1.0))
+        # PPG's auxiliary value head on the actor's hidden layer (Cobbe et al. 2021): trained in
+        # the auxiliary phase only, it carries value features into the policy's own layer, which
+        # with separate heads nothing else does. Built last, so the heads' initial weights are the
+        # same with it or without.
+        self.aux_value = _layer(hidden, 1, 1.0) if aux_head else None
 
     def encoded_shape(self) -> tuple[int, ...]:
         """The shape of one observation's encoding (what the rollout buffer stores)."""
@@ -91,10 +97,32 @@ class ActorCritic(nn.Module):
 
     def _sparse_heads(self, x: torch.Tensor, cols: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Actor and critic over the input columns ``cols`` alone (``x`` holds those columns)."""
-        actor, critic = self.actor[0], self.critic[0]
-        hidden_a = F.relu(F.linear(x, actor.weight.index_select(1, cols), actor.bias))
-        hidden_c = F.relu(F.linear(x, critic.weight.index_select(1, cols), critic.bias))
+        hidden_a, hidden_c = self._hidden(x, cols)
         return self.actor[2](hidden_a), self.critic[2](hidden_c)
+
+    def _hidden(self, x: torch.Tensor, cols: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor's and the critic's hidden layers; ``cols``: ``x`` holds only these input columns."""
+        actor, critic = self.actor[0], self.critic[0]
+        if cols is None:
+            return F.relu(actor(x)), F.relu(critic(x))
+        return (F.relu(F.linear(x, actor.weight.index_select(1, cols), actor.bias)),
+                F.relu(F.linear(x, critic.weight.index_select(1, cols), critic.bias)))
+
+    def forward_aux(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(action logits, V(s), the actor's auxiliary V(s)): PPG's auxiliary phase."""
+        if self.aux_value is None:
+            raise ValueError("this network has no auxiliary value head (ActorCritic(aux_head=True))")
+        cols = None
+        if self.enc.elementwise:
+            enc, cols = self.select_columns(enc)
+        x = self.enc.features(enc)
+        if not self.enc.elementwise and x.dim() == 2 and not x.requires_grad:  # as forward_q
+            cols = _sparse_columns(x)
+            if cols is not None:
+                x = x.index_select(1, cols)
+        hidden_a, hidden_c = self._hidden(x, cols)
+        logits = self.actor[2](hidden_a)
+        return logits, self._value(logits, self.critic[2](hidden_c)), self.aux_value(hidden_a).squeeze(-1)
 
     def _value(self, logits: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
         if self.critic_kind == "q":

@@ -19,7 +19,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from ..errors import env_calls
+from ..errors import UserError, env_calls
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
 from .optim import clip_gradients
@@ -224,9 +224,15 @@ class PPO:
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], n_actions: int, max_episode_steps: int):
         self.cfg = cfg
         torch.manual_seed(cfg.seed)
-        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic)
+        self.net = ActorCritic(obs_shape, n_actions, cfg.hidden, cfg.encoder, critic=cfg.switches.critic,
+                               aux_head=cfg.aux_every > 0)
         # fused: one kernel for all parameters, several times faster than the per-tensor loop on CPU.
         self.optimizer = torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+        # The auxiliary phase's own Adam (as PPG's and Achievement Distillation's): with the PPO
+        # one, the actor would go on along its last PPO steps' momentum through the phase, and
+        # the phase's gradients would stay in PPO's moments after it.
+        self.aux_optimizer = (torch.optim.Adam(self.net.parameters(), lr=cfg.learning_rate, eps=cfg.adam_eps, fused=True)
+                              if cfg.aux_every > 0 else None)
         self.sampler = torch.Generator().manual_seed(cfg.seed)  # action sampling
         self.shuffler = np.random.default_rng(cfg.seed)  # minibatch order
         self.anchor: ActorCritic | None = None  # π_phase-I for the opt-in anchor KL (freeze_anchor)
@@ -432,10 +438,12 @@ class PPO:
 
     # --- PPG's auxiliary phase (opt-in; the paper's Crafter base) ----------------------
     def auxiliary(self) -> dict[str, float]:
-        """Keep this iteration's rollout; every ``aux_every`` iterations run the auxiliary
-        phase over the kept ones: ``aux_epochs`` epochs of value distillation to their returns
-        plus KL(π_pre ‖ π_θ) to the policy as it was before the phase (PPG's behaviour
-        cloning term), then drop them. Returns the phase's losses (empty between phases)."""
+        """Keep this iteration's rollout; every ``aux_every`` iterations run PPG's auxiliary
+        phase (Cobbe et al. 2021) over the kept ones, then drop them: ``aux_epochs`` epochs, with
+        its own Adam, of the joint loss, value distillation into the actor (its auxiliary value
+        head regressed on the rollouts' returns) plus KL(π_pre ‖ π_θ) to the policy as it was
+        before the phase, and of the critic's regression on the same returns.
+        Returns the phase's losses (empty between phases)."""
         cfg, buf = self.cfg, self.buffer
         self.aux_store.append((buf.flat("obs").clone(), buf.flat("returns").clone()))
         if len(self.aux_store) < cfg.aux_every:
@@ -446,21 +454,23 @@ class PPO:
         with torch.no_grad():
             old_logp = torch.cat([torch.log_softmax(self.net.forward_encoded(obs[i:i + 1024])[0], -1)
                                   for i in range(0, len(obs), 1024)])
-        totals, n = {"aux_value_loss": 0.0, "aux_kl": 0.0}, 0
+        totals, n = {"aux_value_loss": 0.0, "aux_head_loss": 0.0, "aux_kl": 0.0}, 0
         for _ in range(cfg.aux_epochs):
             order = self.shuffler.permutation(len(obs))
             for start in range(0, len(order), cfg.minibatch_size):
                 mb = torch.from_numpy(order[start:start + cfg.minibatch_size])
-                logits, values = self.net.forward_encoded(obs[mb])
+                logits, values, aux_values = self.net.forward_aux(obs[mb])
                 logp = torch.log_softmax(logits, -1)
                 value_loss = 0.5 * ((values - returns[mb]) ** 2).mean()
+                head_loss = 0.5 * ((aux_values - returns[mb]) ** 2).mean()
                 kl = (old_logp[mb].exp() * (old_logp[mb] - logp)).sum(-1).mean()
-                loss = cfg.aux_value_coef * value_loss + cfg.aux_kl_coef * kl
-                self.optimizer.zero_grad(set_to_none=True)
+                loss = cfg.aux_value_coef * (head_loss + value_loss) + cfg.aux_kl_coef * kl
+                self.aux_optimizer.zero_grad(set_to_none=True)
                 loss.backward()
                 clip_gradients(self.net.parameters(), cfg.max_grad_norm)
-                self.optimizer.step()
+                self.aux_optimizer.step()
                 totals["aux_value_loss"] += value_loss.item()
+                totals["aux_head_loss"] += head_loss.item()
                 totals["aux_kl"] += kl.item()
                 n += 1
         return {k: v / max(n, 1) for k, v in totals.items()}
@@ -502,11 +512,18 @@ class PPO:
             "shuffler": self.shuffler.bit_generator.state,
             **({"anchor": self.anchor.state_dict()} if self.anchor is not None else {}),
             **({"aux_store": self.aux_store} if self.aux_store else {}),
+            **({"aux_optimizer": self.aux_optimizer.state_dict()} if self.aux_optimizer is not None else {}),
         }
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if self.aux_optimizer is not None and "aux_optimizer" not in state:
+            raise UserError("this run was made before PPG's auxiliary value head and optimizer (ihac up to "
+                            "0220a53), so its auxiliary phase was another algorithm; train it afresh, or "
+                            "resume it with the ihac commit in its config.json")
         self.net.load_state_dict(state["net"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if self.aux_optimizer is not None:
+            self.aux_optimizer.load_state_dict(state["aux_optimizer"])
         self.sampler.set_state(state["sampler"])
         self.shuffler.bit_generator.state = state["shuffler"]
         if "anchor" in state:
