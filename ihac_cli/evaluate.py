@@ -213,9 +213,9 @@ def load_weights(path: Path, net: torch.nn.Module) -> int | None:
         # policy plays the same without it.
         older = getattr(net, "aux_value", None) is not None and isinstance(net_state, dict) and not any(
             k.startswith("aux_value.") for k in net_state)
-        net.load_state_dict(net_state, strict=not older)
-        if older and set(net.state_dict()) - set(net_state) != {"aux_value.weight", "aux_value.bias"}:
-            raise RuntimeError("missing weights beyond the auxiliary value head")
+        loaded = net.load_state_dict(net_state, strict=not older)
+        if older and (loaded.unexpected_keys or set(loaded.missing_keys) != {"aux_value.weight", "aux_value.bias"}):
+            raise RuntimeError(f"missing {loaded.missing_keys}, unexpected {loaded.unexpected_keys}")
     except (RuntimeError, TypeError) as exc:
         raise UserError(f"checkpoint {path} does not fit the run's network ({str(exc).splitlines()[0]})") from None
     return state.get("iteration")

@@ -61,7 +61,7 @@ def experiments(frame: pd.DataFrame, keys: list[str]) -> list[tuple[tuple, str, 
 #: one setting: they change what a method is, so its rows must not pass for the default's
 #: (``llm_mode``: how the teacher is asked, e.g. LLM4Teach scored instead of sampled;
 #: ``options_offered``: which options it is offered, e.g. LLM×HRL all of Crafter's 11;
-#: ``aux_phase``: set by ``results.collect`` on runs whose auxiliary phase predates PPG's value head).
+#: ``aux_phase``: ``results.collect``'s, critic-only for runs made before PPG's value head).
 FLAGGED = ("mixture_ratio", "llm_mode", "options_offered", "aux_phase")
 
 
@@ -109,11 +109,14 @@ def defaults_of(config: dict[str, Any]) -> dict[str, Any] | None:
     from .config import resolve_config
 
     try:
-        return json.loads(setting_of(dataclasses.asdict(resolve_config(
+        default = json.loads(setting_of(dataclasses.asdict(resolve_config(
             env=config["env"], method=config["method"], iterations=config["iterations"],
             variant=config.get("variant") or None))))
     except (UserError, KeyError, TypeError, ValueError):
         return None
+    if "aux_phase" in config:  # a run with an auxiliary phase (results.collect): today's is PPG's
+        default["aux_phase"] = "ppg"
+    return default
 
 
 def is_default(config: dict[str, Any], default: dict[str, Any] | None) -> bool:

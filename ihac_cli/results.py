@@ -310,10 +310,10 @@ def collect(runs_dir: Path, env: str | None = None, method: str | None = None, s
         if problem:  # a NaN would drop out of a mean (and inf pass 0.9) while the row counts the seed
             out.skipped.append((path, problem))
             continue
-        if config.get("aux_every") and result.get("aux_phase") is None:
-            # Made before PPG's auxiliary value head (ihac up to 0220a53): that phase regressed the
-            # critic alone, another algorithm, so its runs are a setting of their own.
-            config = {**config, "aux_phase": "critic-only"}
+        if config.get("aux_every"):
+            # The auxiliary phase's form is part of the setting: runs made before PPG's value head
+            # (ihac up to 0220a53, no aux_phase in result.json) regressed the critic alone.
+            config = {**config, "aux_phase": result.get("aux_phase") or "critic-only"}
         out.finished.append(Run(path, config, result, evals, metrics, table, sweep_info))
         versions.setdefault(written_by, []).append(path)
         kind = rundir.cpu_kind(meta.get("host"))

@@ -147,9 +147,11 @@ def test_a_checkpoint_from_before_the_auxiliary_head_is_refused_on_resume_and_re
     net = PPO(cfg, (2, 2, 4), 6, max_episode_steps=3).net
     assert load_weights(tmp_path / "w.pt", net) == 3
     assert torch.equal(net.actor[0].weight, algo.net.actor[0].weight)
-    torch.save({"net": {k: v for k, v in old["net"].items() if not k.startswith("critic.")}}, tmp_path / "x.pt")
-    with pytest.raises(UserError, match="does not fit"):
-        load_weights(tmp_path / "x.pt", net)
+    for name, weights in (("x", {k: v for k, v in old["net"].items() if not k.startswith("critic.")}),
+                          ("y", {**old["net"], "enc.extra": torch.zeros(1)})):
+        torch.save({"net": weights}, tmp_path / f"{name}.pt")
+        with pytest.raises(UserError, match="does not fit"):
+            load_weights(tmp_path / f"{name}.pt", net)
 
 
 @pytest.mark.parametrize("mode", ["decoupled", "student", "behaviour"])

@@ -546,8 +546,12 @@ def test_runs_with_an_auxiliary_phase_from_before_ppgs_value_head_are_a_setting_
     both = load_runs(tmp_path)
     assert len(both) == 4 and both.groupby(["method", "setting"]).ngroups == 4
     out = tmp_path / "out"
-    assert runner.invoke(app, ["report", "--runs", str(tmp_path / "old"), "--out", str(out)]).exit_code == 0
+    assert runner.invoke(app, ["report", "--runs", str(tmp_path), "--out", str(out)]).exit_code == 0
     rows = list(csv.DictReader((out / "crafter.csv").open()))
-    assert {r["setting"] for r in rows} == {"aux_phase=critic-only"}
+    assert sorted((r["method"], r["setting"]) for r in rows) == [
+        ("IHAC", "aux_phase=critic-only"), ("IHAC", "aux_phase=ppg"), ("PPO", "aux_phase=critic-only"),
+        ("PPO", "aux_phase=ppg")]
+    assert runner.invoke(app, ["report", "--runs", str(tmp_path / "old"), "--out", str(out)]).exit_code == 0
+    assert {r["setting"] for r in csv.DictReader((out / "crafter.csv").open())} == {"aux_phase=critic-only"}
     assert runner.invoke(app, ["report", "--runs", str(tmp_path / "new"), "--out", str(out)]).exit_code == 0
     assert {r["setting"] for r in csv.DictReader((out / "crafter.csv").open())} == {""}

@@ -81,7 +81,8 @@ def test_remedies_reach_the_metrics_and_decay(tmp_path):
     args = ["train", "--env", "SDK", "--method", "ihac", "--llm", "oracle", "--iterations", "8", "--num-envs", "2",
             "--quiet", "--runs-dir", str(tmp_path), "--set", "trajectories_per_iteration=2", "--set", "eval_every=8",
             "--set", "final_eval_episodes=2", "--set", "pretrain_fraction=0.25", "--set", "critic_refit_epochs=1",
-            "--set", "critic_warmup=2", "--set", "anchor_kl_coef=1", "--set", "anchor_kl_iterations=4"]
+            "--set", "critic_warmup=2", "--set", "anchor_kl_coef=1", "--set", "anchor_kl_iterations=4",
+            "--set", "aux_every=1", "--set", "aux_epochs=1"]
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
     import csv
@@ -92,6 +93,8 @@ def test_remedies_reach_the_metrics_and_decay(tmp_path):
     assert rows[0]["refit_value_loss"] == "" and rows[1]["refit_value_loss"] != ""
     # Warm-up (iterations 3-4): no anchor term; then the anchor decays: 1 - 2/4, 1 - 3/4, then 0.
     assert [bool(r["anchor_kl"]) for r in rows[2:]] == [False, False, True, True, False, False]
+    # PPG's phase, which trains the actor, waits for the warm-up to end too.
+    assert [bool(r["aux_kl"]) for r in rows] == [False] * 4 + [True] * 4
 
 
 @pytest.mark.parametrize("setting", ["critic_warmup=2", "critic_refit_epochs=1", "anchor_kl_coef=1"])

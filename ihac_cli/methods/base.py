@@ -143,9 +143,10 @@ class Method:
             return losses
         since = iteration - n_il  # phase-II iterations before this one (n_il = 0 without phase I)
         anchor = cfg.anchor_kl_coef * max(0.0, 1 - since / cfg.anchor_kl_iterations) if cfg.anchor_kl_coef else 0.0
-        losses = yield from algo.update_steps(self.distill_coef(cfg, iteration),
-                                              critic_only=bool(n_il) and since < cfg.critic_warmup, anchor_coef=anchor)
-        if cfg.aux_every:
+        critic_only = bool(n_il) and since < cfg.critic_warmup
+        losses = yield from algo.update_steps(self.distill_coef(cfg, iteration), critic_only=critic_only,
+                                              anchor_coef=anchor)
+        if cfg.aux_every and not critic_only:  # the warm-up leaves the actor alone: so does PPG's phase
             losses.update(algo.auxiliary())
         return losses
 
