@@ -84,21 +84,29 @@ class ActorCritic(nn.Module):
 
     def forward_q(self, enc: torch.Tensor, cols: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """(action logits, raw critic output: Q(s, ·) for a q critic, V(s) otherwise)."""
+        hidden_a, hidden_c = self._hidden(*self._inputs(enc, cols))
+        return self.actor[2](hidden_a), self.critic[2](hidden_c)
+
+    def forward_aux(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(action logits, V(s), the actor's auxiliary V(s)): PPG's auxiliary phase."""
+        if self.aux_value is None:
+            raise ValueError("this network has no auxiliary value head (ActorCritic(aux_head=True))")
+        hidden_a, hidden_c = self._hidden(*self._inputs(enc))
+        logits = self.actor[2](hidden_a)
+        return logits, self._value(logits, self.critic[2](hidden_c)), self.aux_value(hidden_a).squeeze(-1)
+
+    def _inputs(self, enc: torch.Tensor, cols: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(the first layers' inputs, the input columns they hold: None for all). Only the
+        columns non-zero somewhere in the batch where they are few: an elementwise encoder's
+        before its features, a parameter-free encoder's after."""
         if cols is None and self.enc.elementwise:
             enc, cols = self.select_columns(enc)
-        if cols is not None:
-            return self._sparse_heads(self.enc.features(enc), cols)
         x = self.enc.features(enc)
-        if not self.enc.elementwise and x.dim() == 2 and not x.requires_grad:  # a parameter-free encoder's
+        if cols is None and not self.enc.elementwise and x.dim() == 2 and not x.requires_grad:
             cols = _sparse_columns(x)
             if cols is not None:
-                return self._sparse_heads(x.index_select(1, cols), cols)
-        return self.actor(x), self.critic(x)
-
-    def _sparse_heads(self, x: torch.Tensor, cols: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Actor and critic over the input columns ``cols`` alone (``x`` holds those columns)."""
-        hidden_a, hidden_c = self._hidden(x, cols)
-        return self.actor[2](hidden_a), self.critic[2](hidden_c)
+                x = x.index_select(1, cols)
+        return x, cols
 
     def _hidden(self, x: torch.Tensor, cols: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The actor's and the critic's hidden layers; ``cols``: ``x`` holds only these input columns."""
@@ -107,22 +115,6 @@ class ActorCritic(nn.Module):
             return F.relu(actor(x)), F.relu(critic(x))
         return (F.relu(F.linear(x, actor.weight.index_select(1, cols), actor.bias)),
                 F.relu(F.linear(x, critic.weight.index_select(1, cols), critic.bias)))
-
-    def forward_aux(self, enc: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(action logits, V(s), the actor's auxiliary V(s)): PPG's auxiliary phase."""
-        if self.aux_value is None:
-            raise ValueError("this network has no auxiliary value head (ActorCritic(aux_head=True))")
-        cols = None
-        if self.enc.elementwise:
-            enc, cols = self.select_columns(enc)
-        x = self.enc.features(enc)
-        if not self.enc.elementwise and x.dim() == 2 and not x.requires_grad:  # as forward_q
-            cols = _sparse_columns(x)
-            if cols is not None:
-                x = x.index_select(1, cols)
-        hidden_a, hidden_c = self._hidden(x, cols)
-        logits = self.actor[2](hidden_a)
-        return logits, self._value(logits, self.critic[2](hidden_c)), self.aux_value(hidden_a).squeeze(-1)
 
     def _value(self, logits: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
         if self.critic_kind == "q":
