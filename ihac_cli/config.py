@@ -273,6 +273,10 @@ class TrainConfig:
 #: Fields added since ihac 0.1 whose defaults are what earlier versions did: a run recorded
 #: without them is read as having them at their defaults (``ihac report``, ``--resume``).
 #: A new field belongs here only if its default reproduces the old behaviour exactly.
+#: The auxiliary phase's form that this version trains, in result.json's ``aux_phase``; records
+#: of runs with ``aux_every`` and none came before PPG's value head (``results.collect``).
+AUX_PHASE = "ppg"
+
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
                 "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",

@@ -106,7 +106,7 @@ SHOWN_APART = frozenset({"iterations", "env", "method", "variant", "llm_backend"
 def defaults_of(config: dict[str, Any]) -> dict[str, Any] | None:
     """The setting ``ihac train`` gives a run's task, method, variant and length (None where it
     cannot be built: a config from another version)."""
-    from .config import resolve_config
+    from .config import AUX_PHASE, resolve_config
 
     try:
         default = json.loads(setting_of(dataclasses.asdict(resolve_config(
@@ -114,8 +114,8 @@ def defaults_of(config: dict[str, Any]) -> dict[str, Any] | None:
             variant=config.get("variant") or None))))
     except (UserError, KeyError, TypeError, ValueError):
         return None
-    if "aux_phase" in config:  # a run with an auxiliary phase (results.collect): today's is PPG's
-        default["aux_phase"] = "ppg"
+    if "aux_phase" in config:  # a run with an auxiliary phase (results.collect): today's form
+        default["aux_phase"] = AUX_PHASE
     return default
 
 

@@ -29,7 +29,7 @@ from . import rundir
 from .algos.ppo import Rollout, run_plain
 from .algos.stacked import run_stacked
 from .algos.teacher import Teacher
-from .config import TrainConfig
+from .config import AUX_PHASE, TrainConfig
 from .envs import Task, get_task
 from .errors import EnvFailure, UserError, env_calls
 from .evaluate import final_tests, is_better, periodic_evaluation
@@ -211,9 +211,7 @@ def _result(cfg: TrainConfig, method: Any, run: RunState, final_test: dict[str, 
         "train_time_s": prog.elapsed,
         "variant": cfg.variant or None,
         "phase_switch_iteration": n_il if n_il else None,
-        # The auxiliary phase's form: runs with aux_every whose record lacks it came before PPG's
-        # value head (the report sets them apart).
-        "aux_phase": "ppg" if cfg.aux_every else None,
+        "aux_phase": AUX_PHASE if cfg.aux_every else None,  # older aux records lack it (results.collect)
         "teacher": teacher.source.name if teacher is not None else None,
         "llm": prog.ledger or Ledger().totals(),
         "llm_on_miss": cfg.llm_on_miss if cfg.llm_backend.startswith("answers:") else None,  # llm.misses: uniform
