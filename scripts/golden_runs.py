@@ -2,6 +2,7 @@
 
     python scripts/golden_runs.py record DIR          # run the matrix into DIR
     python scripts/golden_runs.py compare OLD NEW     # the records, bit for bit (timings dropped)
+                                                      # (any run directories in OLD: the matrix's or others)
     python scripts/golden_runs.py actions OLD NEW     # only what the actions decide (a change in float rounding)
 
 Record before a change and after it, on the same machine: floats differ across CPU kinds, so
@@ -85,33 +86,52 @@ def _common(x: dict, other: dict) -> dict:
 ACTIONS = ("iteration", "env_steps", "episodes", "iter_episodes", "mean_length", "mean_return", "success_rate")
 
 
+def _pairs(old: Path, new: Path):
+    """(name, old run, new run) for every run directory recorded in OLD: the matrix's, or any
+    others (e.g. ``ihac train --runs-dir`` output). A run missing from NEW counts as differing."""
+    names = sorted(p.name for p in old.iterdir() if (p / "metrics.csv").exists()) if old.is_dir() else []
+    matrix = [name for name, _ in MATRIX]
+    if set(matrix) & set(names):  # a matrix record: say which of its runs it lacks
+        for name in matrix:
+            if name not in names:
+                print(f"not in {old}: {name}")
+    for name in names:
+        yield name, old / name, new / name
+
+
+def _verdict(compared: int, bad: int, what: str) -> int:
+    print(f"{compared} runs compared, {bad} {what}")
+    if not compared:
+        print("nothing compared: OLD holds no run directories")
+    return 1 if bad or not compared else 0
+
+
 def same_actions(old: Path, new: Path) -> int:
     """Whether every run took the same actions in both records: its metrics.csv rows, episode
     counts, lengths, returns and successes equal row for row."""
     bad = compared = 0
-    for name, _ in MATRIX:
-        a, b = old / name, new / name
-        if not a.exists():
-            print(f"not in {old}: {name}")
-            continue
+    for name, a, b in _pairs(old, new):
         compared += 1
+        if not (b / "metrics.csv").exists():
+            bad += 1
+            print(f"DIFFERS {name}: not in {new}")
+            continue
         x, y = ([{k: r[k] for k in ACTIONS} for r in _rows(d / "metrics.csv")] for d in (a, b))
         if x != y:
             bad += 1
             first = next((i for i, (u, v) in enumerate(zip(x, y)) if u != v), min(len(x), len(y)))
             print(f"DIFFERS {name}: actions from iteration {first + 1} of {len(x)}")
-    print(f"{compared} runs compared, {bad} took other actions")
-    return 1 if bad else 0
+    return _verdict(compared, bad, "took other actions")
 
 
 def compare(old: Path, new: Path) -> int:
     bad = compared = 0
-    for name, _ in MATRIX:
-        a, b = old / name, new / name
-        if not a.exists():  # a run added to the matrix since OLD was recorded
-            print(f"not in {old}: {name}")
-            continue
+    for name, a, b in _pairs(old, new):  # a run added to the matrix since OLD was recorded is reported
         compared += 1
+        if not (b / "metrics.csv").exists():
+            bad += 1
+            print(f"DIFFERS {name}: not in {new}")
+            continue
         for fname, read in (("metrics.csv", _rows), ("eval.csv", _rows), ("result.json", _result)):
             x, y = read(a / fname), read(b / fname)
             # Columns and keys added since the old record are not compared.
@@ -124,8 +144,7 @@ def compare(old: Path, new: Path) -> int:
             if _canon(x) != _canon(y):
                 bad += 1
                 print(f"DIFFERS {name}/{fname}")
-    print(f"{compared} runs compared, {bad} files differ")
-    return 1 if bad else 0
+    return _verdict(compared, bad, "files differ")
 
 
 if __name__ == "__main__":

@@ -181,3 +181,25 @@ def test_fast_reveal_matches_minigrids_own_occlusion(name):
             if terminated or truncated:
                 break
     assert checked > 500
+
+
+def test_reveal_cache_rebuilt_for_an_env_pickled_before_it_existed():
+    """An env from an older run's latest.pt has no ``_known``: unpickled, it rebuilds the cache
+    from its memory and goes on exactly as the env that kept it."""
+    import pickle
+
+    from ihac_cli.envs import get_task
+
+    env = get_task("TwoDoorKey").make_env().unwrapped
+    env.reset(seed=3)
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        env.step(int(rng.integers(3)))
+    state = pickle.loads(pickle.dumps(env)).__dict__
+    known = state.pop("_known")
+    old = type(env).__new__(type(env))
+    old.__setstate__(state)
+    assert old._known == known
+    for _ in range(60):
+        a = int(rng.integers(6))
+        assert np.array_equal(env.step(a)[0], old.step(a)[0])

@@ -44,6 +44,7 @@ class MemoryMapEnv(MiniGridEnv):
         self.action_space = spaces.Discrete(N_ACTIONS)
         self.observation_space = spaces.Box(0, 255, shape=(size, size, 4), dtype=np.uint8)
         self.memory = np.zeros((size, size, 4), dtype=np.uint8)
+        self._known: list[tuple[int, int, int] | None] = [None] * (size * size)  # the memory's codes, by world cell
         self.doors: list[Door] = []
         self.door_cells: list[tuple[int, int]] = []
 
@@ -74,10 +75,17 @@ class MemoryMapEnv(MiniGridEnv):
         w, h = self.room
         return (1, 1), (w - 2, h - 2)
 
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        if "_known" not in state:  # pickled before the cache existed: an older run's latest.pt
+            cells = self.memory[:, :, :3].transpose(1, 0, 2).reshape(-1, 3).tolist()  # by k = y * W + x
+            self._known = [tuple(code) if any(code) else None for code in cells]
+
     # --- gym API --------------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         self.doors, self.door_cells = [], []
         self.memory[:] = 0
+        self._known = [None] * (self.width * self.height)
         return super().reset(seed=seed, options=options)
 
     def step(self, action):
@@ -109,33 +117,28 @@ class MemoryMapEnv(MiniGridEnv):
         cells = self.grid.grid
         # Plain lists, flat over view cells (vx * size + vy): this runs every step, and numpy
         # indexing of single elements is slower than list indexing.
-        opaque = [k < 0 or (cells[k] is not None and not cells[k].see_behind()) for k in where]
-        mask = [False] * (size * size)
-        mask[(size // 2) * size + size - 1] = True
-        for j in range(size - 1, -1, -1):  # Grid.process_vis, row by row from the agent outwards
-            for i in range(0, size - 1):
-                c = i * size + j
-                if mask[c] and not opaque[c]:
-                    mask[c + size] = True
-                    if j > 0:
-                        mask[c + size - 1] = mask[c - 1] = True
-            for i in range(size - 1, 0, -1):
-                c = i * size + j
-                if mask[c] and not opaque[c]:
-                    mask[c - size] = True
-                    if j > 0:
-                        mask[c - size - 1] = mask[c - 1] = True
-        seen = [k for k, m in zip(where, mask) if m and k >= 0]
-        if not seen:
+        opaque = tuple(k < 0 or (cells[k] is not None and not cells[k].see_behind()) for k in where)
+        # Write only the cells whose code differs from what the memory already holds: most
+        # of a view was revealed in an earlier step, and numpy writes cost most of a step.
+        known, changed, codes = self._known, [], []
+        for c in _visible(size, opaque):
+            k = where[c]
+            if k >= 0:
+                cell = cells[k]
+                code = cell.encode() if cell is not None else (EMPTY, 0, 0)
+                if known[k] != code:
+                    known[k] = code
+                    changed.append(k)
+                    codes.append(code)
+        if not changed:
             return
         width, height, mem = self.width, self.height, self.memory
-        codes = [cells[k].encode() if cells[k] is not None else (EMPTY, 0, 0) for k in seen]
-        if len(seen) <= 12:  # a small view: element writes beat building an index array
-            for k, code in zip(seen, codes):
+        if len(changed) <= 12:  # a few cells: element writes beat building an index array
+            for k, code in zip(changed, codes):
                 mem[k % width, k // width, :3] = code
             return
         # memory is (W, H, 4): the world cell k = y * W + x sits at row x * H + y.
-        rows = [(k % width) * height + k // width for k in seen]
+        rows = [(k % width) * height + k // width for k in changed]
         mem.reshape(width * height, 4)[rows, :3] = codes
 
     def _reveal_minigrid(self) -> np.ndarray:
@@ -153,6 +156,29 @@ class MemoryMapEnv(MiniGridEnv):
                 cell = self.grid.get(x, y)
                 mem[x, y, :3] = cell.encode() if cell is not None else (EMPTY, 0, 0)
         return mem
+
+
+@functools.lru_cache(maxsize=65536)
+def _visible(size: int, opaque: tuple[bool, ...]) -> tuple[int, ...]:
+    """The view cells (flat, vx * size + vy) that ``Grid.process_vis`` leaves visible, given
+    which view cells are opaque. Cached: a room has few distinct opacity patterns (walls and
+    closed doors), and the row-by-row sweep cost most of an env step."""
+    mask = [False] * (size * size)
+    mask[(size // 2) * size + size - 1] = True
+    for j in range(size - 1, -1, -1):  # Grid.process_vis, row by row from the agent outwards
+        for i in range(0, size - 1):
+            c = i * size + j
+            if mask[c] and not opaque[c]:
+                mask[c + size] = True
+                if j > 0:
+                    mask[c + size - 1] = mask[c - 1] = True
+        for i in range(size - 1, 0, -1):
+            c = i * size + j
+            if mask[c] and not opaque[c]:
+                mask[c - size] = True
+                if j > 0:
+                    mask[c - size - 1] = mask[c - 1] = True
+    return tuple(c for c, m in enumerate(mask) if m)
 
 
 @functools.lru_cache(maxsize=4096)
