@@ -13,6 +13,7 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any
 
+from .algos.ihac import Q_FLOORS
 from .algos.ppo import MIXTURE_RATIOS
 from .algos.teacher import NOISE_KINDS
 from .envs import get_task
@@ -90,7 +91,10 @@ class TrainConfig:
     lambda_fixed: float = 0.5  # λ of LLM×HRL's fixed mixture sampling
     alpha: float = 0.25  # eq. 1: weight of the value (TD) term; the policy KL term gets 1 - α
     kl_target_coef: float = 0.5  # eq. 1: coefficient of KL(π̄(s') || π_LLM(s')) in the Q target
-    q_max: float = 2.0  # eq. 1: Q values and targets clipped to [-q_max, q_max]
+    q_max: float = 2.0  # eq. 1: Q values and targets clipped to [floor, q_max] (Table 3: "maximum value for q 2") ...
+    # ... with floor -q_max ("symmetric"; the paper states no lower bound) or 0 ("zero", the
+    # IHAC authors' repository's critic target; docs/manual.md, "Methods")
+    q_floor: str = "symmetric"
     il_max_grad_norm: float = 0.5  # gradient clip in phase I
     # --- IHAC's hand-over to phase II: opt-in remedies beyond the paper (issue: the switch) ---
     critic_refit_epochs: int = 0  # at the end of phase I, refit V to the last rollout's returns (this many epochs)
@@ -189,6 +193,8 @@ class TrainConfig:
             raise UserError("lambda_interval, llm_samples and llm_max_tokens must be positive integers")
         if self.llm_backend not in LLM_BACKENDS and not self.llm_backend.startswith("answers:"):
             raise UserError(f"unknown LLM backend {self.llm_backend!r}; valid: {', '.join(LLM_BACKENDS)}, answers:FILE")
+        if self.q_floor not in Q_FLOORS:
+            raise UserError(f"q_floor must be {one_of(Q_FLOORS)}; got {self.q_floor!r}")
         if self.mixture_ratio not in MIXTURE_RATIOS:
             raise UserError(f"mixture_ratio must be {one_of(MIXTURE_RATIOS)}; got {self.mixture_ratio!r}")
         if self.llm_on_miss not in LLM_ON_MISS:
@@ -280,7 +286,7 @@ AUX_PHASE = "ppg"
 ADDED_FIELDS = ("final_eval_episodes", "critic_refit_epochs", "critic_warmup", "anchor_kl_coef",
                 "anchor_kl_iterations", "llm_on_miss", "tensorboard", "llm_allow_insecure",
                 "teacher_noise_kind", "steps_per_iteration", "reward", "aux_every", "aux_epochs",
-                "aux_value_coef", "aux_kl_coef", "mixture_ratio", "network", "options_offered")
+                "aux_value_coef", "aux_kl_coef", "mixture_ratio", "network", "options_offered", "q_floor")
 
 
 def with_added_fields(config: dict[str, Any]) -> dict[str, Any]:

@@ -57,6 +57,23 @@ def test_eq1_target_is_clipped_and_stops_at_termination():
     assert parts["il_td_loss"] == pytest.approx((3.0 - 0.5) ** 2, rel=1e-5)
 
 
+def test_eq1_floor_zero_clips_the_target_at_zero_as_the_authors_code():
+    """q_floor="zero": a target the KL(s') term pushes below 0 is clipped to 0, and so is a
+    negative Q̄(s'); "symmetric" keeps it down to -q_max."""
+    net = Fixed([0.0, 0.0], [1.0, 1.0])
+    target = Fixed([0.0, 0.0], [-1.0, -3.0])  # Q̄(s') = [-1, -3]: symmetric [-1, -2], zero [0, 0]
+    obs = torch.zeros(1, 1)
+    args = (obs, torch.tensor([0]), torch.tensor([0.0]), torch.tensor([0.0]), obs, torch.tensor([[0.5, 0.5]]),
+            torch.tensor([[0.99, 0.01]]), True)
+    kl_next = 0.5 * np.log(0.5 / 0.99) + 0.5 * np.log(0.5 / 0.01)
+    symmetric = 0.9 * (0.5 * -1.0 + 0.5 * -2.0) - 0.5 * kl_next  # -2.93 before its clip: -2
+    assert symmetric < -2
+    _, parts = eq1_loss(_cfg(), net, target, *args)
+    assert parts["il_td_loss"] == pytest.approx((1.0 - -2.0) ** 2, rel=1e-5)
+    _, parts = eq1_loss(_cfg(q_floor="zero"), net, target, *args)
+    assert parts["il_td_loss"] == pytest.approx((1.0 - 0.0) ** 2, rel=1e-5)
+
+
 def test_eq1_gradients_reach_only_the_online_network_and_policy_only_spares_the_critic():
     net, loss, _ = _loss(0.5, 0.0)
     loss.backward()

@@ -9,7 +9,9 @@ Eq. 1, per transition (s, a, r, s') from the phase-I rollout:
 π̄ and Q̄ are a frozen copy of the network taken at the start of each phase-I update (the
 target network). Choices the paper leaves open, made here (docs/manual.md, "Methods"): the bootstrap and the KL(s') term
 vanish where the episode terminated (a truncated episode bootstraps from its final obs);
-Q̄ and the target are clipped to [-q_max, q_max]; the critic is a Q head, and phase II's
+Q̄ and the target are clipped to [-q_max, q_max] (``q_floor="symmetric"``; Table 3 states
+only the maximum) or to [0, q_max] (``"zero"``, as the IHAC authors' repository clips its
+critic's target); the critic is a Q head, and phase II's
 PPO uses V(s) = Σ_a π_θ(a|s) Q_w(s, a) from that same head (no new V head), so phase II
 starts from the phase-I critic.
 """
@@ -27,6 +29,9 @@ from .optim import clip_gradients
 
 if TYPE_CHECKING:
     from ..config import TrainConfig
+
+#: Eq. 1's lower clip of Q̄ and the target: -q_max, or 0.
+Q_FLOORS = ("symmetric", "zero")
 
 
 def kl(p_log: torch.Tensor, q_log: torch.Tensor) -> torch.Tensor:
@@ -49,12 +54,13 @@ def eq1_loss(cfg: TrainConfig, net: ActorCritic, target: ActorCritic, obs: torch
         with torch.no_grad():
             t_logits, t_q = target.forward_q(next_obs, next_cols)
             t_logp = torch.log_softmax(t_logits, -1)
-            t_q = t_q.clamp(-cfg.q_max, cfg.q_max)
+            floor = 0.0 if cfg.q_floor == "zero" else -cfg.q_max
+            t_q = t_q.clamp(floor, cfg.q_max)
             expected = (t_logp.exp() * t_q).sum(-1)
             next_kl = kl(t_logp, torch.log(next_llm_probs))
             alive = 1.0 - terminated
             y = (rewards + cfg.gamma * alive * expected - cfg.kl_target_coef * alive * next_kl)
-            y = y.clamp(-cfg.q_max, cfg.q_max)
+            y = y.clamp(floor, cfg.q_max)
         q_sa = q.gather(-1, actions[:, None]).squeeze(-1)
         td = ((q_sa - y) ** 2).mean()
         loss = loss + cfg.alpha * td
