@@ -78,6 +78,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="the action sampler's seed")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
+    if not 1 <= args.episodes <= 100_000:  # the held-out seed range (evaluate.final_seeds)
+        sys.exit(f"error: --episodes must be in [1, 100000], got {args.episodes}")
     try:
         result = critic_values(args.run_dir, args.weights, args.episodes, args.seed)
     except UserError as exc:

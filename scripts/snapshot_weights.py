@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 import time
 from pathlib import Path
 
@@ -25,6 +26,10 @@ def main() -> None:
     parser.add_argument("--until", type=int, default=None, help="stop after the copy of this iteration")
     parser.add_argument("--poll", type=float, default=1.0, help="seconds between looks")
     args = parser.parse_args()
+    if not args.run_dir.is_dir():  # the run writes its directory before its first checkpoint
+        sys.exit(f"error: {args.run_dir} is not a directory; start the run first, then this")
+    if not args.poll > 0:
+        sys.exit(f"error: --poll must be > 0 seconds, got {args.poll}")
     args.out_dir.mkdir(parents=True, exist_ok=True)
     path, last = args.run_dir / "checkpoints" / "latest-weights.pt", None
     while True:
