@@ -6,7 +6,7 @@ Plays the student alone (sampling, as the periodic evaluation does) from held-ou
 (``evaluate.final_seeds``), and at every step records the critic's V(s) (for IHAC's Q critic
 V = Σ_a π(a|s) Q(s, a), what phase II's PPO starts from) and the discounted return from that step
 on, at the run's γ. For a Q critic it also says what share of the Q(s, ·) entries sit within
-0.05 of eq. 1's clip bounds ±``q_max``. ``--weights``: another weights file of the same run
+0.05 of eq. 1's clip bounds (the run's own: ``q_floor``'s lower bound, ``q_max``). ``--weights``: another weights file of the same run
 (e.g. a copy of ``checkpoints/latest-weights.pt`` taken at IHAC's switch to phase II).
 """
 
@@ -20,8 +20,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ihac_cli.algos.ihac import q_bounds
 from ihac_cli.errors import UserError
-from ihac_cli.evaluate import final_seeds, load_policy, load_weights
+from ihac_cli.evaluate import FINAL_RANGE, final_seeds, load_policy, load_weights
 
 
 @torch.no_grad()
@@ -64,9 +65,10 @@ def critic_values(run_dir: Path, weights: Path | None, episodes: int, seed: int)
               "correlation": float(np.corrcoef(v, g)[0, 1]) if v.std() > 0 and g.std() > 0 else None}
     if qs:
         q = np.stack(qs)
-        result.update(q_max=cfg.q_max, q_mean=float(q.mean()),
-                      q_at_lower_clip=float((q <= -cfg.q_max + 0.05).mean()),
-                      q_at_upper_clip=float((q >= cfg.q_max - 0.05).mean()))
+        floor, ceiling = q_bounds(cfg)
+        result.update(q_max=ceiling, q_floor=floor, q_mean=float(q.mean()),
+                      q_at_lower_clip=float((q <= floor + 0.05).mean()),
+                      q_at_upper_clip=float((q >= ceiling - 0.05).mean()))
     return result
 
 
@@ -78,8 +80,8 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="the action sampler's seed")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
-    if not 1 <= args.episodes <= 100_000:  # the held-out seed range (evaluate.final_seeds)
-        sys.exit(f"error: --episodes must be in [1, 100000], got {args.episodes}")
+    if not 1 <= args.episodes <= FINAL_RANGE:  # the final test's seed range (evaluate.final_seeds)
+        sys.exit(f"error: --episodes must be in [1, {FINAL_RANGE}], got {args.episodes}")
     try:
         result = critic_values(args.run_dir, args.weights, args.episodes, args.seed)
     except UserError as exc:

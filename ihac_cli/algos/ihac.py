@@ -34,6 +34,11 @@ if TYPE_CHECKING:
 Q_FLOORS = ("symmetric", "zero")
 
 
+def q_bounds(cfg: TrainConfig) -> tuple[float, float]:
+    """Eq. 1's clip of Q̄ and the target: (``q_floor``'s lower bound, ``q_max``)."""
+    return (0.0 if cfg.q_floor == "zero" else -cfg.q_max), cfg.q_max
+
+
 def kl(p_log: torch.Tensor, q_log: torch.Tensor) -> torch.Tensor:
     """KL(p || q) row-wise from log-probabilities."""
     return (p_log.exp() * (p_log - q_log)).sum(-1)
@@ -54,13 +59,13 @@ def eq1_loss(cfg: TrainConfig, net: ActorCritic, target: ActorCritic, obs: torch
         with torch.no_grad():
             t_logits, t_q = target.forward_q(next_obs, next_cols)
             t_logp = torch.log_softmax(t_logits, -1)
-            floor = 0.0 if cfg.q_floor == "zero" else -cfg.q_max
-            t_q = t_q.clamp(floor, cfg.q_max)
+            floor, ceiling = q_bounds(cfg)
+            t_q = t_q.clamp(floor, ceiling)
             expected = (t_logp.exp() * t_q).sum(-1)
             next_kl = kl(t_logp, torch.log(next_llm_probs))
             alive = 1.0 - terminated
             y = (rewards + cfg.gamma * alive * expected - cfg.kl_target_coef * alive * next_kl)
-            y = y.clamp(floor, cfg.q_max)
+            y = y.clamp(floor, ceiling)
         q_sa = q.gather(-1, actions[:, None]).squeeze(-1)
         td = ((q_sa - y) ** 2).mean()
         loss = loss + cfg.alpha * td
