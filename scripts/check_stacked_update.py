@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
+import math
 import shutil
 import sys
 import tempfile
@@ -27,20 +27,21 @@ from pathlib import Path
 import torch
 
 from ihac_cli import rundir
-from ihac_cli.algos.ppo import PPO, plain_step
+from ihac_cli.algos.ppo import PPO, run_plain
 from ihac_cli.algos.stacked import ppo_step
-from ihac_cli.config import TrainConfig, resolve_config
 from ihac_cli.envs import get_task
+from ihac_cli.errors import UserError
 from ihac_cli.runstate import RunState
 
 
-def _update(algos: list[PPO], step) -> int:
-    """Run the PPO update of each algo in ``algos`` together, each minibatch answered by ``step``."""
+def _update_together(algos: list[PPO]) -> int:
+    """The PPO updates of ``algos`` in step, each minibatch step of all of them one ``ppo_step``
+    (as a batch's seeds take them); returns the number of steps."""
     steps = [a.update_steps() for a in algos]
     requests, n = [next(s) for s in steps], 0
     try:
         while True:
-            answers = step(requests)
+            answers = ppo_step(requests)
             n += 1
             requests = [s.send(a) for s, a in zip(steps, answers, strict=True)]
     except StopIteration:
@@ -57,21 +58,25 @@ def main() -> None:
         sys.exit(f"error: {args.run} has no checkpoint ({rundir.LATEST}); give a run directory that has one")
     if not 1 <= args.copies <= 16:
         sys.exit("error: --copies must be between 1 and 16")
-    saved = json.loads((args.run / "config.json").read_text())["config"]
-    cfg = resolve_config(**{k: v for k, v in saved.items() if k in TrainConfig.__dataclass_fields__})
-    torch.set_num_threads(cfg.torch_threads)
-    torch.set_flush_denormal(True)  # as the trainer runs
-    task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
-    with tempfile.TemporaryDirectory() as tmp:
-        run_dir = Path(tmp) / "run"
-        shutil.copytree(args.run, run_dir)
-        run = RunState.restore(cfg, task, run_dir, lambda: None)
+    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        sys.exit(f"error: --tolerance must be a positive number, got {args.tolerance}")
+    try:
+        cfg = rundir.load_run_config(args.run)  # the run's own config, as its resume reads it
+        torch.set_num_threads(cfg.torch_threads)
+        torch.set_flush_denormal(True)  # as the trainer runs
+        task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)
+        with tempfile.TemporaryDirectory() as tmp:  # restoring tidies the run directory: a copy's
+            run_dir = Path(tmp) / "run"
+            shutil.copytree(args.run, run_dir)
+            run = RunState.restore(cfg, task, run_dir, lambda: None)
+    except UserError as exc:
+        sys.exit(f"error: {exc}")
     run.algo.collect(run.envs, run.rollout)  # the student acts alone (λ = 0)
     before = [p.detach().clone() for p in run.algo.net.parameters()]
     plain = copy.deepcopy(run.algo)
-    n = _update([plain], lambda requests: [plain_step(requests[0])])
+    run_plain(plain.update_steps())
     batch = [copy.deepcopy(run.algo) for _ in range(args.copies)]
-    _update(batch, ppo_step)
+    n = _update_together(batch)
     change = max(float((p.detach() - b).abs().max()) for p, b in zip(plain.net.parameters(), before, strict=True))
     gaps = [max(float((p.detach() - q.detach()).abs().max())
                 for p, q in zip(plain.net.parameters(), c.net.parameters(), strict=True)) for c in batch]
