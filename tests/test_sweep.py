@@ -1,13 +1,15 @@
 """ablate / sensitivity: grids of ordinary run directories, resumable, on a process pool."""
 
 import json
+import re
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
 
 from ihac_cli.cli import app
 from ihac_cli.errors import UserError
-from ihac_cli.sweep import parse_seeds, parse_values
+from ihac_cli.sweep import parse_seeds, parse_values, shipped_grids
 
 runner = CliRunner()
 TINY = ["--iterations", "2", "--llm", "oracle", "--set", "num_envs=2", "--set", "trajectories_per_iteration=2",
@@ -254,3 +256,12 @@ def test_set_in_a_sweep_never_loses_to_an_option_or_the_grid_silently(tmp_path):
     assert ("warning: --set seed=4 does not apply: the ablate grid sets seed for each run (choose them with --seeds)"
             in " ".join(gridded.output.split()))
     assert not (tmp_path / "sweeps").exists()
+
+
+def test_the_readme_names_every_shipped_grid():
+    """README's `ihac sweep --grid` row lists the shipped grids, no more and no fewer (it had
+    drifted three grids behind)."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    row = re.search(r"`ihac sweep --grid FILE((?:\\\|[\w-]+)+) ", readme)
+    assert row, "README lost its `ihac sweep --grid FILE|...` row"
+    assert set(row.group(1).split("\\|")[1:]) == set(shipped_grids())
