@@ -5,13 +5,15 @@ its preset's). Each is the real trainer, ``ihac train --env MakeStonePickaxe --m
 a fresh process on one torch thread; the two alternate ``--rounds`` times and every round is
 recorded.
 
-A round trains I = ``--iterations`` iterations of 8 envs x ``--steps-per-env`` steps with the
-aux phase every I - 1 iterations, and times iterations 2 to I (the first warms up): I - 1 PPO
-iterations and the one aux phase over their I - 1 rollouts. Per env step that is the 1M grid's
-cost (8 x 512 steps, the aux phase every 8): every sample passes through one aux phase of 6
-epochs either way, and the minibatch is the preset's 512 samples at both sizes. The default
-keeps the ImpalaCNN's round to a few minutes; ``--steps-per-env 512 --iterations 9`` times the
-grid's own sizes.
+A round trains I iterations of 8 envs x S steps with the aux phase every I - 1 iterations,
+and times iterations 2 to I (the first warms up): I - 1 PPO iterations and the one aux phase
+over their I - 1 rollouts. The symbolic network runs the 1M grid's own sizes (S = 512, the aux
+phase every 8: I = 9), its episodes' resets (a world generated, ~0.1 s) included. The
+ImpalaCNN's round is cut to S = 64, I = 3 (``--impala-steps-per-env``, ``--impala-iterations``)
+so that it takes minutes, not an hour: per env step its cost is still the grid's (every sample
+passes through one aux phase of 6 epochs, the minibatch is the preset's 512 samples), but few
+episodes end inside so short a window, which leaves out resets that add well under 1 % to its
+~0.13 s a step.
 
     python benchmarks/crafter_networks.py --rounds 2 --json results/benchmarks/crafter-networks/record.json
 """
@@ -34,46 +36,51 @@ from ihac_cli import rundir
 #: What each row sets beyond the task's preset.
 NETWORKS = {"symbolic + aux": [], "impala (pixels)": ["--set", "network=impala"]}
 ONE_MILLION = 1_000_000
+#: The 1M grid's (iterations a round, steps per env): the aux phase every 8 iterations.
+GRID_SIZES = (9, 512)
 
 
-def one_round(network: str, args: argparse.Namespace, workdir: Path) -> dict:
+def one_round(network: str, iterations: int, steps_per_env: int, workdir: Path) -> dict:
     """One training run of this network in a fresh process: its env steps, seconds, steps/s."""
     name = f"{len(list(workdir.iterdir()))}"
     cmd = [sys.executable, "-m", "ihac_cli.cli", "train", "--env", "MakeStonePickaxe", "--method", "ppo", "--seed", "0",
-           "--iterations", str(args.iterations), "--runs-dir", str(workdir), "--run-name", name, "--quiet",
-           *NETWORKS[network], "--set", f"steps_per_iteration={args.steps_per_env}",
-           "--set", f"aux_every={args.iterations - 1}", "--set", f"eval_every={args.iterations + 1}",
+           "--iterations", str(iterations), "--runs-dir", str(workdir), "--run-name", name, "--quiet",
+           *NETWORKS[network], "--set", f"steps_per_iteration={steps_per_env}",
+           "--set", f"aux_every={iterations - 1}", "--set", f"eval_every={iterations + 1}",
            "--set", "final_eval_episodes=1", "--set", "torch_threads=1"]
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     with (workdir / name / "metrics.csv").open() as fh:
         first, *_, last = csv.DictReader(fh)
     steps = int(last["env_steps"]) - int(first["env_steps"])
     seconds = float(last["time_s"]) - float(first["time_s"])
-    return {"network": network, "env_steps": steps, "seconds": seconds, "steps_per_second": steps / seconds,
+    return {"network": network, "iterations": iterations, "steps_per_env": steps_per_env, "env_steps": steps, "seconds": seconds, "steps_per_second": steps / seconds,
             "hours_per_1m_steps": ONE_MILLION / (steps / seconds) / 3600}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--iterations", type=int, default=3, help="Iterations a round (>= 2); the first is not timed.")
-    parser.add_argument("--steps-per-env", type=int, default=64, help="Steps per env an iteration (the grid: 512).")
+    parser.add_argument("--impala-iterations", type=int, default=3, help="The ImpalaCNN's iterations a round (>= 2).")
+    parser.add_argument("--impala-steps-per-env", type=int, default=64, help="... of this many steps per env.")
     parser.add_argument("--json", type=Path, help="Write every round and the medians here.")
     args = parser.parse_args()
-    if min(args.rounds, args.steps_per_env) < 1 or args.iterations < 2:
-        parser.error("--rounds and --steps-per-env must be positive and --iterations at least 2")
+    if min(args.rounds, args.impala_steps_per_env) < 1 or args.impala_iterations < 2:
+        parser.error("--rounds and --impala-steps-per-env must be positive and --impala-iterations at least 2")
+    sizes = {"symbolic + aux": GRID_SIZES, "impala (pixels)": (args.impala_iterations, args.impala_steps_per_env)}
 
     rounds = []
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(args.rounds):
             for network in NETWORKS:
-                rounds.append({"round": r, **one_round(network, args, Path(tmp))})
+                rounds.append({"round": r, **one_round(network, *sizes[network], Path(tmp))})
                 print(f"round {r}: {network:16} {rounds[-1]['steps_per_second']:8.1f} env steps/s", file=sys.stderr)
     medians = {n: float(np.median([x["steps_per_second"] for x in rounds if x["network"] == n])) for n in NETWORKS}
-    print(f"Crafter PPO training, 8 envs x {args.steps_per_env} steps an iteration, iterations 2-{args.iterations} "
-          f"of each round timed with one aux phase, {args.rounds} rounds (medians):")
+    print(f"Crafter PPO training, iterations 2-I of each round timed with one aux phase, {args.rounds} rounds "
+          "(medians):")
     for network, rate in medians.items():
-        print(f"  {network:16} {rate:8.1f} env steps/s   1M env steps in {ONE_MILLION / rate / 3600:5.1f} h")
+        i, s = sizes[network]
+        print(f"  {network:16} {rate:8.1f} env steps/s   1M env steps in {ONE_MILLION / rate / 3600:5.1f} h"
+              f"   (I = {i}, 8 envs x {s} steps)")
     ratio = medians["symbolic + aux"] / medians["impala (pixels)"]
     print(f"  the symbolic network trains {ratio:.0f}x faster")
     if args.json:
