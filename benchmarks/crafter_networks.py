@@ -7,13 +7,14 @@ recorded.
 
 A round trains I iterations of 8 envs x S steps with the aux phase every I - 1 iterations,
 and times iterations 2 to I (the first warms up): I - 1 PPO iterations and the one aux phase
-over their I - 1 rollouts. The symbolic network runs the 1M grid's own sizes (S = 512, the aux
+over I - 1 rollouts (the first's among them: per env step, one aux phase's share as in a long
+PPO run; a guided method's phase I has none). The symbolic network runs the 1M grid's own sizes (S = 512, the aux
 phase every 8: I = 9), its episodes' resets (a world generated, ~0.1 s) included. The
 ImpalaCNN's round is cut to S = 64, I = 3 (``--impala-steps-per-env``, ``--impala-iterations``)
-so that it takes minutes, not an hour: per env step its cost is still the grid's (every sample
-passes through one aux phase of 6 epochs, the minibatch is the preset's 512 samples), but few
+so that it takes minutes, not an hour: per env step its cost is still the grid's (one aux
+phase's share of 6 epochs, the minibatch the preset's 512 samples), but few
 episodes end inside so short a window, which leaves out resets that add well under 1 % to its
-~0.13 s a step.
+~0.3 s a step.
 
     python benchmarks/crafter_networks.py --rounds 2 --json results/benchmarks/crafter-networks/record.json
 """
