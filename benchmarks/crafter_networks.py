@@ -33,12 +33,21 @@ from pathlib import Path
 import numpy as np
 
 from ihac_cli import rundir
+from ihac_cli.config import resolve_config
+from ihac_cli.errors import UserError
+from ihac_cli.sweep import grid_file
 
-#: What each row sets beyond the task's preset.
-NETWORKS = {"symbolic + aux": [], "impala (pixels)": ["--set", "network=impala"]}
+#: What each row sets beyond the task's preset: its network preset ("" = the task's own).
+NETWORKS = {"symbolic + aux": "", "impala (pixels)": "impala"}
 ONE_MILLION = 1_000_000
-#: The 1M grid's (iterations a round, steps per env): the aux phase every 8 iterations.
-GRID_SIZES = (9, 512)
+
+
+def grid_sizes() -> tuple[int, int]:
+    """The 1M grid's (iterations a round, steps per env), read from the shipped grid and the
+    task's preset: one aux phase's span plus the untimed first iteration."""
+    _, _, base = grid_file(Path("crafter-1m"))
+    cfg = resolve_config(env=base["env"], method="ppo", aux_every=base["aux_every"])
+    return cfg.aux_every + 1, cfg.steps_per_iteration
 
 
 def one_round(network: str, iterations: int, steps_per_env: int, workdir: Path) -> dict:
@@ -46,16 +55,19 @@ def one_round(network: str, iterations: int, steps_per_env: int, workdir: Path) 
     name = f"{len(list(workdir.iterdir()))}"
     cmd = [sys.executable, "-m", "ihac_cli.cli", "train", "--env", "MakeStonePickaxe", "--method", "ppo", "--seed", "0",
            "--iterations", str(iterations), "--runs-dir", str(workdir), "--run-name", name, "--quiet",
-           *NETWORKS[network], "--set", f"steps_per_iteration={steps_per_env}",
+           *(["--set", f"network={NETWORKS[network]}"] if NETWORKS[network] else []),
+           "--set", f"steps_per_iteration={steps_per_env}",
            "--set", f"aux_every={iterations - 1}", "--set", f"eval_every={iterations + 1}",
            "--set", "final_eval_episodes=1", "--set", "torch_threads=1"]
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    if subprocess.run(cmd, stdout=subprocess.DEVNULL).returncode != 0:  # its one-line error is above
+        sys.exit(f"error: the {network} round failed (ihac train exited non-zero)")
     with (workdir / name / "metrics.csv").open() as fh:
         first, *_, last = csv.DictReader(fh)
     steps = int(last["env_steps"]) - int(first["env_steps"])
     seconds = float(last["time_s"]) - float(first["time_s"])
-    return {"network": network, "iterations": iterations, "steps_per_env": steps_per_env, "env_steps": steps, "seconds": seconds, "steps_per_second": steps / seconds,
-            "hours_per_1m_steps": ONE_MILLION / (steps / seconds) / 3600}
+    rate = steps / seconds
+    return {"network": network, "iterations": iterations, "steps_per_env": steps_per_env, "env_steps": steps,
+            "seconds": seconds, "steps_per_second": rate, "hours_per_1m_steps": ONE_MILLION / rate / 3600}
 
 
 def main() -> None:
@@ -67,7 +79,13 @@ def main() -> None:
     args = parser.parse_args()
     if min(args.rounds, args.impala_steps_per_env) < 1 or args.impala_iterations < 2:
         parser.error("--rounds and --impala-steps-per-env must be positive and --impala-iterations at least 2")
-    sizes = {"symbolic + aux": GRID_SIZES, "impala (pixels)": (args.impala_iterations, args.impala_steps_per_env)}
+    sizes = {"symbolic + aux": grid_sizes(), "impala (pixels)": (args.impala_iterations, args.impala_steps_per_env)}
+    for network, (iterations, steps_per_env) in sizes.items():  # a bad size fails here, before any round
+        try:
+            resolve_config(env="MakeStonePickaxe", method="ppo", network=NETWORKS[network], iterations=iterations,
+                           steps_per_iteration=steps_per_env, aux_every=iterations - 1)
+        except UserError as exc:
+            parser.error(f"{network}: {exc}")
 
     rounds = []
     with tempfile.TemporaryDirectory() as tmp:
