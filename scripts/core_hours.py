@@ -7,7 +7,10 @@ minutes (``train_time_s``: with ``--batch-seeds``, the run's share of its batch'
 time, so a batch's runs add up to its time on one core), its final test's success rate, and
 each set's commit; then the totals per method and overall, and their ratio (OLD / NEW: how
 many times fewer core-hours NEW took). Only the training counts, as ``train_time_s`` does:
-not the final tests.
+not the final tests. A run's cost also follows its outcome (an iteration is a number of
+episodes, so a run that fails plays full-length ones: a TwoDoorKey IHAC run that collapses
+plays ~6.9M env steps against ~3M), so each total is also given per million env steps, the
+ratio of speed alone.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ def _runs(root: Path) -> dict[str, dict]:
     for result in sorted(root.rglob("result.json")):
         data = json.loads(result.read_text())
         config = json.loads((result.parent / "config.json").read_text())
-        out[result.parent.name] = {"minutes": data["train_time_s"] / 60, "final": data["final_test"]["success_rate"],
+        out[result.parent.name] = {"minutes": data["train_time_s"] / 60, "steps": data["env_steps"], "final": data["final_test"]["success_rate"],
                                    "method": data["method"], "commit": (config.get("git") or {}).get("commit", "?")[:7]}
     return out
 
@@ -33,21 +36,26 @@ def main(old_dir: str, new_dir: str) -> None:
     common = sorted(set(old) & set(new))
     if not common:
         sys.exit(f"no run of {new_dir} is also in {old_dir}")
-    per_method: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0])
+    per_method: dict[str, list[float]] = defaultdict(lambda: [0.0, 0.0, 0.0, 0.0])
     print("| run | old minutes | new minutes | old final | new final | old commit | new commit |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
     for name in common:
         a, b = old[name], new[name]
-        per_method[a["method"]][0] += a["minutes"]
-        per_method[a["method"]][1] += b["minutes"]
+        totals = per_method[a["method"]]
+        totals[0] += a["minutes"]
+        totals[1] += b["minutes"]
+        totals[2] += a["steps"] / 1e6
+        totals[3] += b["steps"] / 1e6
         print(f"| {name} | {a['minutes']:.1f} | {b['minutes']:.1f} | {a['final']:.3f} | {b['final']:.3f} | "
               f"{a['commit']} | {b['commit']} |")
     print()
-    for method, (a, b) in sorted(per_method.items()):
-        print(f"{method}: {a:.1f} -> {b:.1f} core-minutes ({a / b:.2f}x fewer)")
-    total_old = sum(a for a, _ in per_method.values())
-    total_new = sum(b for _, b in per_method.values())
-    print(f"all {len(common)} runs: {total_old / 60:.2f} -> {total_new / 60:.2f} core-hours ({total_old / total_new:.2f}x fewer)")
+    for method, (a, b, sa, sb) in sorted(per_method.items()):
+        print(f"{method}: {a:.1f} -> {b:.1f} core-minutes ({a / b:.2f}x fewer); {sa:.1f}M -> {sb:.1f}M env steps, "
+              f"{a / sa:.2f} -> {b / sb:.2f} core-minutes per M ({(a / sa) / (b / sb):.2f}x fewer)")
+    total_old, total_new, steps_old, steps_new = (sum(t[i] for t in per_method.values()) for i in range(4))
+    print(f"all {len(common)} runs: {total_old / 60:.2f} -> {total_new / 60:.2f} core-hours ({total_old / total_new:.2f}x fewer); "
+          f"per M env steps {total_old / steps_old:.2f} -> {total_new / steps_new:.2f} core-minutes "
+          f"({(total_old / steps_old) / (total_new / steps_new):.2f}x fewer)")
 
 
 if __name__ == "__main__":
