@@ -3,11 +3,11 @@
 Each seed is its own run exactly as ``trainer.train`` makes it: its own run directory,
 network, Adam state, minibatch order, envs and episode boundaries, teacher and ledger, its
 checkpoints, resume and final test. The seeds' training loops (``trainer.training``, a
-generator of requests) advance in turn; whenever every unfinished seed waits, its requests are
-answered together: a step's actions with one stacked forward, PPO minibatch steps with one
-batched forward and backward pass, each seed then clipping its own gradients and taking its
-own Adam step (``algos/stacked.py``). IHAC's eq.-1 updates, the aux phase, evaluations and
-checkpoints run one seed at a time, as alone.
+generator of requests) advance in turn, each to its next action request; whenever every
+unfinished seed waits, their requests are answered together, a step's actions with one
+stacked forward (``algos/stacked.py``). Everything else runs one seed at a time, as alone:
+PPO's minibatch steps (``ppo.plain_step``), IHAC's eq.-1 updates, the aux phase, evaluations
+and checkpoints.
 
 Each run's ``train_time_s`` is its share of the process's time: its own work plus an equal
 part of each stacked forward it took part in, so the runs' times add up to the batch's.
@@ -22,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from . import rundir
-from .algos.ppo import ActRequest, UpdateRequest
-from .algos.stacked import StackedActor, ppo_step, stackable
+from .algos.ppo import UpdateRequest, plain_step
+from .algos.stacked import StackedActor, stackable
 from .config import TrainConfig
 from .envs import get_task
 from .envs.encoders import make_encoder
@@ -81,7 +81,7 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
     check_one_setting([cfg for cfg, _, _ in jobs])
     check_batchable(jobs[0][0])
     for _, run_dir, resume in jobs:
-        if resume and rundir.computation(run_dir) != "stacked":
+        if resume and rundir.computation(run_dir) != rundir.STACKED:
             raise UserError(f"{run_dir} began alone, with its network's own products; resume it alone ('ihac train "
                             f"--resume {run_dir}', or the sweep without --batch-seeds): in a batch it would round "
                             "differently from how it began")
@@ -91,7 +91,7 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
     with ExitStack() as stack:
         for _, run_dir, _ in jobs:
             stack.enter_context(rundir.exclusive(run_dir))
-            rundir.set_computation(run_dir, "stacked")  # how it goes on when resumed alone
+            rundir.set_computation(run_dir, rundir.STACKED)  # how it goes on when resumed alone
         bar = stack.enter_context(_progress_bar(progress))
         loops = [training(cfg, Path(run_dir), resume, bar, clock)
                  for (cfg, run_dir, resume), clock in zip(jobs, clocks, strict=True)]
@@ -119,29 +119,26 @@ def train_together(jobs: list[tuple[TrainConfig, Path, bool]], progress: bool = 
 
 
 def _answer(requests: list, actor: StackedActor, clocks: list[_ShareClock]) -> list[Any]:
-    """The waiting seeds' requests answered together, the action requests in one stacked
-    forward, the update steps in batched ones (``stacked.ppo_step``); each seed is charged an
-    equal share of each."""
-    answers: list[Any] = [None] * len(requests)
-    for kind, answer in ((ActRequest, actor.act), (UpdateRequest, ppo_step)):
-        members = [i for i, r in enumerate(requests) if isinstance(r, kind)]
-        if not members:
-            continue
-        start = time.perf_counter()
-        for i, result in zip(members, answer([requests[i] for i in members]), strict=True):
-            answers[i] = result
-        share = (time.perf_counter() - start) / len(members)
-        for i in members:
-            clocks[i].total += share
+    """The waiting seeds' action requests answered with one stacked forward; each seed is
+    charged an equal share of it."""
+    start = time.perf_counter()
+    answers = actor.act(requests)
+    share = (time.perf_counter() - start) / len(requests)
+    for clock in clocks:
+        clock.total += share
     return answers
 
 
 def _advance(loops: list, clocks: list[_ShareClock], results: list, failures: dict[int, Exception], i: int,
              answer: Any) -> Any:
-    """Run seed i's loop to its next action request (None once it has finished or failed)."""
+    """Run seed i's loop to its next action request (None once it has finished or failed),
+    answering its PPO minibatch steps on the way."""
     clocks[i].run()
     try:
-        return loops[i].send(answer) if answer is not None else next(loops[i])
+        request = loops[i].send(answer) if answer is not None else next(loops[i])
+        while isinstance(request, UpdateRequest):
+            request = loops[i].send(plain_step(request))
+        return request
     except StopIteration as done:
         results[i] = done.value
         return None

@@ -336,9 +336,12 @@ def check_inputs(run_dir: Path, cfg: TrainConfig) -> None:
 
 
 #: How a run's network computes (config.json's "computation"): "plain", one network's own
-#: products (``ihac train``), or "stacked", the batched products of ``--batch-seeds``, which
-#: round in another order. A run goes on as it began, so that its resume is exact.
-COMPUTATIONS = ("plain", "stacked")
+#: products (``ihac train``), or "stacked-acting", ``--batch-seeds``' stacked action products,
+#: which round in another order. A run goes on as it began, so that its resume is exact.
+STACKED = "stacked-acting"
+COMPUTATIONS = ("plain", STACKED)
+#: Computations of earlier versions, gone since: a run begun with one cannot go on exactly.
+RETIRED_COMPUTATIONS = {"stacked": "ihac 0.5.0's batched PPO minibatch steps (--batch-seeds before 0.5.1)"}
 
 
 def computation(run_dir: Path) -> str:
@@ -350,6 +353,9 @@ def computation(run_dir: Path) -> str:
         kind = json.loads(path.read_text()).get("computation", "plain")
     except (OSError, ValueError, AttributeError):
         raise UserError(f"{path} cannot be read as a run's config; restore it from a copy") from None
+    if kind in RETIRED_COMPUTATIONS:
+        raise UserError(f"{run_dir} began with {RETIRED_COMPUTATIONS[kind]}, which this version no longer has, so it "
+                        "cannot go on exactly here; finish it with ihac 0.5.0, or train it afresh")
     if kind not in COMPUTATIONS:
         raise UserError(f"{path} names the computation {kind!r}, not one of {', '.join(COMPUTATIONS)}; restore the "
                         "file from a copy (a run goes on as it began)")

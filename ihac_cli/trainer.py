@@ -83,7 +83,7 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
     """Run (or continue) training in ``run_dir``, as its only writer; returns result.json's
     contents. A run begun in a batch (``--batch-seeds``) goes on with the batched computations,
     so that its resume is exact."""
-    drive = run_stacked if resume and rundir.computation(run_dir) == "stacked" else run_plain
+    drive = run_stacked if resume and rundir.computation(run_dir) == rundir.STACKED else run_plain
     with rundir.exclusive(run_dir), _progress_bar(progress) as bar:
         return drive(training(cfg, Path(run_dir), resume, bar))
 

@@ -161,7 +161,7 @@ def test_a_seed_trained_in_a_batch_equals_its_solo_run(tmp_path, method):
         assert _actions(b / "metrics.csv")[:3] == _actions(a / "metrics.csv")[:3]
         assert abs(batched["final_test"]["success_rate"] - alone["final_test"]["success_rate"]) <= 0.3
         assert batched["seed"] == cfg.seed and batched["iterations"] == cfg.iterations
-        assert rundir.computation(b) == "stacked" and rundir.computation(a) == "plain"
+        assert rundir.computation(b) == rundir.STACKED and rundir.computation(a) == "plain"
 
 
 class _Stop(Exception):
@@ -293,3 +293,21 @@ def test_a_run_naming_an_unknown_computation_is_refused_on_resume(tmp_path):
         train(cfg, run_dir, resume=True, progress=False)
     result = runner.invoke(app, ["train", "--resume", str(run_dir)])
     assert result.exit_code != 0 and "computation 'fused'" in result.output and "Traceback" not in result.output
+
+
+def test_a_run_begun_with_the_retired_stacked_updates_is_refused_on_resume(tmp_path):
+    """0.5.0's batched runs stacked their PPO steps too; going on with plain ones would round
+    otherwise, so such a run is refused in one line (alone or in a batch), not resumed inexactly."""
+    cfgs = _cfgs("ppo", [0, 1], iterations=2)
+    runs = [rundir.create_run_dir(tmp_path, f"s{c.seed}", c) for c in cfgs]
+    train_together([(dataclasses.replace(c, iterations=1), r, False) for c, r in zip(cfgs, runs, strict=True)],
+                   progress=False)
+    for run_dir in runs:
+        (run_dir / rundir.RESULT).unlink()
+        data = json.loads((run_dir / rundir.CONFIG).read_text())
+        assert data["computation"] == rundir.STACKED
+        (run_dir / rundir.CONFIG).write_text(json.dumps({**data, "computation": "stacked"}))
+    with pytest.raises(UserError, match="0.5.0's batched PPO minibatch steps"):
+        train_together([(c, r, True) for c, r in zip(cfgs, runs, strict=True)], progress=False)
+    result = runner.invoke(app, ["train", "--resume", str(runs[0])])
+    assert result.exit_code != 0 and "finish it with ihac 0.5.0" in result.output and "Traceback" not in result.output

@@ -94,9 +94,9 @@ def minibatch_step(requests: list[UpdateRequest], heads: Any) -> list[dict[str, 
     and entropy terms and the update's extra terms, per seed over its own minibatch (its own
     advantage normalisation), one backward pass (each seed's loss reaches only its own
     weights), then each seed's gradient clipping and Adam step. ``heads(nets)`` gives the
-    group's (logits, raw critic output), (K, B, ...): one network's own products
-    (``plain_step``) or the seeds' batched ones (``stacked.ppo_step``). Returns each seed's
-    loss parts."""
+    group's (logits, raw critic output), (K, B, ...). ``plain_step`` runs it for one seed with
+    its network's own products, alone and in a ``--batch-seeds`` batch alike (stacked, the
+    seeds' steps took longer: ``algos/stacked.py``). Returns each seed's loss parts."""
     cfg, terms = requests[0].algo.cfg, requests[0].terms
     nets = [r.algo.net for r in requests]
 
@@ -402,8 +402,7 @@ class PPO:
         the surrogate counts only the steps the student took (steps handed to the teacher
         train the critic alone). A generator, like ``rollout``: each minibatch is an
         ``UpdateRequest`` (this seed's minibatch order, advantages, clipping and Adam step),
-        answered by ``plain_step`` for this seed alone or ``stacked.ppo_step`` with other seeds';
-        returns the epochs' mean losses."""
+        answered by ``plain_step``; returns the epochs' mean losses."""
         cfg, buf = self.cfg, self.buffer
         obs, actions = buf.flat("obs"), buf.flat("actions")
         old_logp, old_values = buf.flat("logprobs"), buf.flat("values")

@@ -1,10 +1,11 @@
 """The batched computations of ``--batch-seeds``: several seeds' action requests
 (``PPO.rollout``) answered with one forward over the networks' weights stacked, each seed's
-actions drawn from its own generator, and their PPO minibatch steps (``PPO.update_steps``)
-with one batched forward and backward pass, each seed then clipping its own gradients and
-taking its own Adam step. A seed's products depend on its own inputs alone, never on its
-batch-mates', so a run trained in any batch, or alone with these computations
-(``run_stacked``), is the same bit for bit.
+actions drawn from its own generator. A seed's products depend on its own inputs alone, never
+on its batch-mates', so a run trained in any batch, or alone with these computations
+(``run_stacked``), is the same bit for bit. PPO's minibatch steps run one seed at a time
+(``ppo.plain_step``): stacked, they took 1.2-1.3x longer than one after another
+(``benchmarks/batch_seeds.py --split``: the seeds' padded column lists seldom match, and a
+matched pass saves no multiply-adds).
 
 At these sizes (8 envs, a 64-unit MLP) acting is dispatch-bound: some 25 small operations per
 step whatever the batch. K seeds' requests stacked take one set of them for all K. Per seed
@@ -23,7 +24,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .networks import SPARSE_INPUT_SHARE, ActorCritic
-from .ppo import ActRequest, Rollout, UpdateRequest, minibatch_step, mixes, mixture
+from .ppo import ActRequest, Rollout, mixes, mixture, plain_step
 
 
 def stackable(encoder: Any) -> bool:
@@ -44,7 +45,7 @@ def run_stacked(steps: Rollout) -> Any:
     try:
         request = next(steps)
         while True:
-            answer = actor.act([request])[0] if isinstance(request, ActRequest) else ppo_step([request])[0]
+            answer = actor.act([request])[0] if isinstance(request, ActRequest) else plain_step(request)
             request = steps.send(answer)
     except StopIteration as done:
         return done.value
@@ -61,64 +62,6 @@ def _pad(columns: torch.Tensor, length: int, filler: int) -> torch.Tensor:
     if len(columns) >= length:
         return columns[:length]
     return torch.cat([columns, columns.new_full((length - len(columns),), filler)])
-
-
-def _update_inputs(request: UpdateRequest) -> tuple[torch.Tensor, torch.Tensor]:
-    """A minibatch's first-layer inputs over its own non-zero columns, padded
-    (``_padded_length``) with columns of zeros, and the network's weight columns they meet (any
-    column for the padding: its products with zeros are zeros)."""
-    net, enc = request.algo.net, request.batch["obs"]
-    b = enc.shape[0]
-    x = enc.reshape(b, -1) if net.enc.elementwise else net.enc.features(enc)
-    inputs = x.shape[1]
-    nonzero = x.any(0).bool()
-    length = _padded_length(int(nonzero.sum()))
-    if length >= inputs:  # every column, in order
-        index = torch.arange(inputs)
-    else:
-        index = _pad(nonzero.nonzero().squeeze(1), length, inputs)
-    x = torch.cat([x, x.new_zeros(b, 1)], 1).index_select(1, index)
-    if net.enc.elementwise:
-        x = net.enc.features(x)
-    weight_cols = index.clamp(max=inputs - 1) if length < inputs else index
-    if request.cols is not None:
-        weight_cols = request.cols.index_select(0, weight_cols)
-    return x, weight_cols
-
-
-def _heads(nets: list[ActorCritic], x: torch.Tensor, weight_cols: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
-    """(logits, raw critic output) (K, B, ...) of K networks' own leaves, stacked (gradients
-    reach each network's own weights)."""
-    outs = []
-    for first, second in ((lambda n: n.actor[0], lambda n: n.actor[2]), (lambda n: n.critic[0], lambda n: n.critic[2])):
-        w1 = torch.stack([first(n).weight.index_select(1, c).t() for n, c in zip(nets, weight_cols, strict=True)])
-        b1 = torch.stack([first(n).bias for n in nets])
-        hidden = torch.relu(torch.baddbmm(b1.unsqueeze(1), x, w1))
-        layers = [second(n) for n in nets]
-        if layers[0].out_features == 1:  # a one-unit layer's batched product rounds otherwise: per seed
-            outs.append(torch.stack([F.linear(hidden[i], layer.weight, layer.bias) for i, layer in enumerate(layers)]))
-        else:
-            outs.append(torch.baddbmm(torch.stack([layer.bias for layer in layers]).unsqueeze(1), hidden,
-                                      torch.stack([layer.weight.t() for layer in layers])))
-    return outs[0], outs[1]
-
-
-def ppo_step(requests: list[UpdateRequest]) -> list[dict[str, float]]:
-    """One minibatch step of PPO for each request (seed): its loss, gradient clipping and Adam
-    step, as alone; seeds whose minibatches have the same shape and terms share one batched
-    forward and backward pass. Returns each request's loss parts."""
-    inputs = [_update_inputs(r) for r in requests]
-    groups: dict[tuple, list[int]] = {}
-    for i, (r, (x, _)) in enumerate(zip(requests, inputs, strict=True)):
-        groups.setdefault((x.shape, r.terms), []).append(i)
-    parts: list[dict[str, float]] = [{}] * len(requests)
-    for members in groups.values():
-        group, group_inputs = [requests[i] for i in members], [inputs[i] for i in members]
-        x, weight_cols = torch.stack([x for x, _ in group_inputs]), [c for _, c in group_inputs]
-        stepped = minibatch_step(group, lambda nets, x=x, weight_cols=weight_cols: _heads(nets, x, weight_cols))
-        for i, p in zip(members, stepped, strict=True):
-            parts[i] = p
-    return parts
 
 
 def _layers(net: ActorCritic) -> list[tuple[torch.Tensor, torch.Tensor]]:
