@@ -163,7 +163,10 @@ def _commit(code: str) -> str:
     """A checkout's short commit, "+changes" where its tracked files differ from it."""
     def git(*argv: str) -> str:
         return subprocess.run(["git", "-C", code, *argv], capture_output=True, text=True).stdout.strip()
-    return git("rev-parse", "--short", "HEAD") + ("+changes" if git("status", "--porcelain", "-uno") else "")
+    head = git("rev-parse", "--short", "HEAD")
+    if not head:  # not a git checkout: its path names it
+        return code
+    return head + ("+changes" if git("status", "--porcelain", "-uno") else "")
 
 
 def checkouts_side_by_side(args) -> dict:
@@ -180,7 +183,7 @@ def checkouts_side_by_side(args) -> dict:
                 env = {**os.environ, "PYTHONPATH": code}
                 out = subprocess.run([*argv, "--worker", tmp], env=env, capture_output=True, text=True)
             if out.returncode != 0:
-                raise SystemExit(f"{code}: the worker failed: {out.stderr.strip().splitlines()[-1:]}")
+                raise SystemExit(f"{code}: the worker failed: {(out.stderr.strip().splitlines() or ['no output'])[-1]}")
             got[code] = json.loads(out.stdout.strip().splitlines()[-1])
             if not Path(got[code]["package"]).resolve().is_relative_to(code):
                 raise SystemExit(f"{code}: the worker imported {got[code]['package']}, not this checkout's ihac_cli")

@@ -353,9 +353,9 @@ def computation(run_dir: Path) -> str:
         kind = json.loads(path.read_text()).get("computation", "plain")
     except (OSError, ValueError, AttributeError):
         raise UserError(f"{path} cannot be read as a run's config; restore it from a copy") from None
-    if kind in RETIRED_COMPUTATIONS:
+    if isinstance(kind, str) and kind in RETIRED_COMPUTATIONS:
         raise UserError(f"{run_dir} began with {RETIRED_COMPUTATIONS[kind]}, which this version no longer has, so it "
-                        "cannot go on exactly here; finish it with ihac 0.5.0, or train it afresh")
+                        "cannot go on exactly here; finish it with ihac 0.5.0, or delete the run directory and train it afresh")
     if kind not in COMPUTATIONS:
         raise UserError(f"{path} names the computation {kind!r}, not one of {', '.join(COMPUTATIONS)}; restore the "
                         "file from a copy (a run goes on as it began)")

@@ -205,8 +205,11 @@ def batches(sweep_dir: Path, todo: list, size: int) -> list[list]:
     for run, cfg in todo:
         how = "new"
         if size > 1 and status(Path(sweep_dir) / run.name) == "partial":
-            cfg = rundir.load_run_config(Path(sweep_dir) / run.name)
-            how = rundir.computation(Path(sweep_dir) / run.name)
+            try:
+                cfg = rundir.load_run_config(Path(sweep_dir) / run.name)
+                how = rundir.computation(Path(sweep_dir) / run.name)
+            except UserError:  # it cannot go on (say, begun with a retired computation): it fails alone
+                how = "plain"
         key = json.dumps({k: v for k, v in cfg.to_dict().items() if k != "seed"}, sort_keys=True, default=str)
         if how == "plain":  # begun alone: it goes on alone
             key += f" alone {run.name}"

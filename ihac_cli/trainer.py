@@ -90,9 +90,10 @@ def train(cfg: TrainConfig, run_dir: Path, resume: bool = False, progress: bool 
 
 def training(cfg: TrainConfig, run_dir: Path, resume: bool, bar: Progress,
              clock: Callable[[], float] = time.perf_counter) -> Rollout:
-    """The whole run as a generator of its rollouts' action requests (``PPO.rollout``),
-    returning result.json's contents: ``train`` answers them with the run's own network,
-    ``batch.train_together`` several runs' together. The caller holds the run
+    """The whole run as a generator of its rollouts' action requests (``PPO.rollout``) and its
+    PPO minibatch steps (``PPO.update_steps``), returning result.json's contents: ``train``
+    answers them with the run's own network, ``batch.train_together`` several runs' action
+    requests together (their steps one run at a time). The caller holds the run
     directory (``rundir.exclusive``). ``clock`` times the run's iterations: a batch's gives
     each run its own share of the process's time."""
     task = get_task(cfg.env).configured(cfg.reward, cfg.encoder)

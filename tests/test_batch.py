@@ -311,3 +311,30 @@ def test_a_run_begun_with_the_retired_stacked_updates_is_refused_on_resume(tmp_p
         train_together([(c, r, True) for c, r in zip(cfgs, runs, strict=True)], progress=False)
     result = runner.invoke(app, ["train", "--resume", str(runs[0])])
     assert result.exit_code != 0 and "finish it with ihac 0.5.0" in result.output and "Traceback" not in result.output
+
+
+def test_a_sweep_with_a_retired_partial_run_trains_the_others(tmp_path):
+    """A partial run of 0.5.0's batched computation fails alone, in one line; its grid-mates
+    still train in a batch."""
+    grid = tmp_path / "grid.json"
+    grid.write_text(json.dumps({"base": {"env": "SimpleDoorKey", "method": "ppo", "iterations": 2,
+                                         "llm_backend": "oracle", **SMALL}, "grid": {"seed": [0, 1, 2]}}))
+    sweep = ["sweep", "--grid", str(grid), "--sweep-dir", str(tmp_path / "s"), "--batch-seeds", "3"]
+    assert runner.invoke(app, [*sweep, "--only", "seed=0"]).exit_code == 0
+    old = tmp_path / "s" / "seed=0"
+    (old / rundir.RESULT).unlink()
+    data = json.loads((old / rundir.CONFIG).read_text())
+    (old / rundir.CONFIG).write_text(json.dumps({**data, "computation": "stacked"}))
+    result = runner.invoke(app, sweep)
+    assert "0.5.0's batched PPO minibatch steps" in result.output and "Traceback" not in result.output
+    assert all((tmp_path / "s" / f"seed={s}" / rundir.RESULT).exists() for s in (1, 2))
+    assert not (old / rundir.RESULT).exists()
+
+
+def test_an_unhashable_computation_is_a_one_line_error(tmp_path):
+    cfg = _cfgs("ppo", [0], iterations=1)[0]
+    run_dir = rundir.create_run_dir(tmp_path, "s0", cfg)
+    data = json.loads((run_dir / rundir.CONFIG).read_text())
+    (run_dir / rundir.CONFIG).write_text(json.dumps({**data, "computation": []}))
+    with pytest.raises(UserError, match="names the computation"):
+        rundir.computation(run_dir)

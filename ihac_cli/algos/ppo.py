@@ -66,8 +66,7 @@ class ActRequest(NamedTuple):
 
 
 class Terms(NamedTuple):
-    """The extra terms of a PPO update (``PPO.update``): minibatches of several seeds are
-    stepped together only where these are the same."""
+    """The extra terms of a PPO update (``PPO.update``), passed with each minibatch step."""
 
     distill_coef: float
     critic_only: bool
@@ -96,7 +95,8 @@ def minibatch_step(requests: list[UpdateRequest], heads: Any) -> list[dict[str, 
     weights), then each seed's gradient clipping and Adam step. ``heads(nets)`` gives the
     group's (logits, raw critic output), (K, B, ...). ``plain_step`` runs it for one seed with
     its network's own products, alone and in a ``--batch-seeds`` batch alike (stacked, the
-    seeds' steps took longer: ``algos/stacked.py``). Returns each seed's loss parts."""
+    seeds' steps took longer: ``algos/stacked.py``); it keeps its group form, K = 1, so that
+    the runs' floats stay as they were. Returns each seed's loss parts."""
     cfg, terms = requests[0].algo.cfg, requests[0].terms
     nets = [r.algo.net for r in requests]
 
