@@ -113,6 +113,9 @@ def flop_floor(task, cfg) -> dict[str, float]:
     per minibatch step)."""
     from ihac_cli.algos.networks import ActorCritic
 
+    # One core, as training runs: --code mode reaches here in the parent, at torch's default
+    # thread count (the throughput-0.5 and memory-map records' floors were timed that way).
+    torch.set_num_threads(1)
     probe = task.make_env()
     net = ActorCritic(probe.observation_space.shape, task.n_actions, cfg.hidden, cfg.encoder,
                       critic=cfg.switches.critic)
@@ -157,6 +160,9 @@ def sb3_ppo(task, cfg, steps: int, n_steps: int) -> float:
 
     from ihac_cli.algos.networks import ActorCritic
 
+    # One core, as training runs: --code mode reaches here in the parent, at torch's default
+    # thread count (the throughput-0.5 and memory-map records' floors were timed that way).
+    torch.set_num_threads(1)
     probe = task.make_env()
     obs_shape = probe.observation_space.shape
     probe.close()

@@ -502,7 +502,7 @@ Workers = Annotated[int, typer.Option(min=1, help="Runs in parallel (local proce
 DryRun = Annotated[bool, typer.Option("--dry-run", help="Print the grid and exit.")]
 BatchSeeds = Annotated[int, typer.Option("--batch-seeds", min=1, help=(
     "Train up to this many seeds of one setting together in one process (one run directory "
-    "each, as alone; their acting and PPO steps batched)."))]
+    "each, as alone; their acting batched, their PPO steps one seed at a time)."))]
 SetOpt = Annotated[list[str] | None, typer.Option("--set", help="Config override for every run (repeatable).")]
 Executor = Annotated[str, typer.Option(help="local (process pool) or ray.")]
 SweepLLM = Annotated[str | None, _llm_backend_option(f" [default: {TrainConfig.llm_backend}]")]

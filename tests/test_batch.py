@@ -338,3 +338,48 @@ def test_an_unhashable_computation_is_a_one_line_error(tmp_path):
     (run_dir / rundir.CONFIG).write_text(json.dumps({**data, "computation": []}))
     with pytest.raises(UserError, match="names the computation"):
         rundir.computation(run_dir)
+
+
+def test_a_batched_ablation_killed_by_sigkill_resumes_exactly_and_its_runs_evaluate_and_report(tmp_path):
+    """`ablate --batch-seeds`, killed mid-batch with SIGKILL (no exception handler runs), then
+    resumed: each seed's records equal an uninterrupted batch's, and `ihac eval` and `ihac
+    report` read the runs as any others."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    def args(sweep_dir):
+        return ["ablate", "--env", "SDK", "--variant", "Base", "--seeds", "0-1", "--batch-seeds", "2",
+                "--sweep-dir", str(sweep_dir), "--iterations", "16", "--llm", "oracle", "--set", "num_envs=2",
+                "--set", "trajectories_per_iteration=2", "--set", "eval_every=4", "--set", "eval_episodes=1",
+                "--set", "checkpoint_every=2", "--set", "final_eval_episodes=3"]
+
+    whole = runner.invoke(app, args(tmp_path / "whole"))
+    assert whole.exit_code == 0, whole.output
+    cut = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "ihac_cli.cli", *args(cut)], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    metrics = cut / "Base-seed1" / "metrics.csv"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (metrics.exists() and len(metrics.read_text().splitlines()) > 6):
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not list(cut.rglob(rundir.RESULT)), "the batch finished before it was killed; the test proves nothing"
+    again = runner.invoke(app, args(cut))
+    assert again.exit_code == 0, again.output
+    for seed in (0, 1):
+        a, b = tmp_path / "whole" / f"Base-seed{seed}", cut / f"Base-seed{seed}"
+        assert _rows(b / "metrics.csv") == _rows(a / "metrics.csv")
+        assert _rows(b / "eval.csv") == _rows(a / "eval.csv")
+        ra, rb = (json.loads((d / rundir.RESULT).read_text()) for d in (a, b))
+        assert rb["final_test"] == ra["final_test"]
+    evaluated = runner.invoke(app, ["eval", str(cut / "Base-seed1"), "--episodes", "2", "--json"])
+    assert evaluated.exit_code == 0, evaluated.output
+    assert json.loads(evaluated.output)["episodes"] == 2
+    report = runner.invoke(app, ["report", "--runs", str(cut), "--out", str(tmp_path / "out")])
+    assert report.exit_code == 0, report.output
+    with (tmp_path / "out" / "ablation.csv").open() as fh:
+        [row] = [r for r in csv.DictReader(fh)]
+    assert row["seeds"] == "2", row
