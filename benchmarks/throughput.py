@@ -255,6 +255,13 @@ def side_by_side(args) -> dict:
                              env=env, capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
+    from ihac_cli.errors import UserError
+
+    get_task(args.env)  # an unknown task is one line here, not a failed worker per checkout
+    for c in args.code:
+        if not (Path(c) / "ihac_cli").is_dir():
+            raise UserError(f"--code {c} is not a checkout of ihac (no ihac_cli/ in it); pass one, e.g. a "
+                            "worktree: git worktree add /tmp/v042 cf5ab5f")
     codes = [Path(c) for c in args.code]
     versions = {str(c): subprocess.run(["git", "-C", str(c), "rev-parse", "--short", "HEAD"], capture_output=True,
                                        text=True).stdout.strip() for c in codes}
@@ -385,4 +392,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    import _entry
+
+    _entry.run(main)
