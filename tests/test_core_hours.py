@@ -10,11 +10,11 @@ from pathlib import Path
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "core_hours.py"
 
 
-def _record(root: Path, name: str, minutes: float, steps: int, commit: str) -> None:
+def _record(root: Path, name: str, minutes: float, steps: int, commit: str, env: str = "KeyInBox") -> None:
     run = root / name
     run.mkdir(parents=True)
     (run / "result.json").write_text(json.dumps({"train_time_s": minutes * 60, "env_steps": steps, "method": "ihac",
-                                                 "final_test": {"success_rate": 1.0}}))
+                                                 "env": env, "final_test": {"success_rate": 1.0}}))
     (run / "config.json").write_text(json.dumps({"git": {"commit": commit * 40}}))
 
 
@@ -43,3 +43,26 @@ def test_no_run_in_common_is_a_one_line_error(tmp_path):
     _record(tmp_path / "new", "b", 1.0, 1, "b")
     out = _run(tmp_path / "old", tmp_path / "new")
     assert out.returncode == 1 and out.stderr.strip().startswith("no run of") and "Traceback" not in out.stderr
+
+
+def test_pairs_add_up_and_runs_of_one_name_match_within_their_pair(tmp_path):
+    """The switch grid's env=TwoDoorKey-seed=0 beside Table 1's runs: one total, each run
+    compared with its own study's record, the rows per task and method."""
+    _record(tmp_path / "t1-old", "env=SDK-method=ihac-seed=0", 30.0, 1_000_000, "a", env="SimpleDoorKey")
+    _record(tmp_path / "t1-new", "env=SDK-method=ihac-seed=0", 10.0, 1_000_000, "b", env="SimpleDoorKey")
+    _record(tmp_path / "sw-old", "env=TwoDoorKey-seed=0", 60.0, 1_000_000, "a", env="TwoDoorKey")
+    _record(tmp_path / "sw-new", "env=TwoDoorKey-seed=0", 30.0, 1_000_000, "b", env="TwoDoorKey")
+    out = _run(tmp_path / "t1-old", tmp_path / "t1-new", tmp_path / "sw-old", tmp_path / "sw-new")
+    assert out.returncode == 0, out.stderr
+    assert "SimpleDoorKey ihac: 30.0 -> 10.0 core-minutes (3.00x fewer)" in out.stdout
+    assert "TwoDoorKey ihac: 60.0 -> 30.0 core-minutes (2.00x fewer)" in out.stdout
+    assert "all 2 runs: 1.50 -> 0.67 core-hours (2.25x fewer)" in out.stdout
+
+
+def test_two_runs_of_one_name_under_a_directory_is_a_one_line_error(tmp_path):
+    """Keyed by name, one would silently stand for the other."""
+    _record(tmp_path / "old", "s0", 1.0, 1, "a")
+    _record(tmp_path / "new" / "study-a", "s0", 1.0, 1, "b")
+    _record(tmp_path / "new" / "study-b", "s0", 2.0, 1, "b")
+    out = _run(tmp_path / "old", tmp_path / "new")
+    assert out.returncode == 1 and out.stderr.strip().startswith("two runs named s0 under") and "Traceback" not in out.stderr
