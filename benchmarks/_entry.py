@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from pathlib import Path
 
 
 def _is_user_error(exc: BaseException) -> bool:
@@ -31,3 +32,13 @@ def run(main: Callable[[], object]) -> None:
             raise
         print(f"error: {exc}", file=sys.stderr)
         sys.exit(2)
+
+
+def require_checkouts(codes: Iterable[str], example: str) -> None:
+    """Exit with one line (status 2) unless every ``--code`` path is a checkout of ihac; before
+    any worker starts, so a typo is not a failed worker per round."""
+    for code in codes:
+        if not (Path(code) / "ihac_cli").is_dir():
+            print(f"error: --code {code} is not a checkout of ihac (no ihac_cli/ in it); pass one, e.g. a "
+                  f"worktree: {example}", file=sys.stderr)
+            sys.exit(2)

@@ -170,14 +170,12 @@ def _commit(code: str) -> str:
 
 
 def checkouts_side_by_side(args) -> dict:
+    import _entry
+
     from ihac_cli.envs import get_task
-    from ihac_cli.errors import UserError
 
     get_task(args.env)  # an unknown task is one line here, not a failed worker per checkout
-    for c in args.code:
-        if not (Path(c) / "ihac_cli").is_dir():
-            raise UserError(f"--code {c} is not a checkout of ihac (no ihac_cli/ in it); pass one, e.g. a "
-                            "worktree: git worktree add /tmp/v050 9b15794")
+    _entry.require_checkouts(args.code, example="git worktree add /tmp/v050 9b15794")
     codes = [str(Path(c).resolve()) for c in args.code]
     commits = {c: _commit(c) for c in codes}
     argv = [sys.executable, __file__, "--env", args.env, "--method", args.method, "--llm", args.llm,

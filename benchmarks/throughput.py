@@ -160,9 +160,6 @@ def sb3_ppo(task, cfg, steps: int, n_steps: int) -> float:
 
     from ihac_cli.algos.networks import ActorCritic
 
-    # One core, as training runs: --code mode reaches here in the parent, at torch's default
-    # thread count (the throughput-0.5 and memory-map records' floors were timed that way).
-    torch.set_num_threads(1)
     probe = task.make_env()
     obs_shape = probe.observation_space.shape
     probe.close()
@@ -255,13 +252,10 @@ def side_by_side(args) -> dict:
                              env=env, capture_output=True, text=True, check=True)
         return json.loads(out.stdout.strip().splitlines()[-1])
 
-    from ihac_cli.errors import UserError
+    import _entry
 
     get_task(args.env)  # an unknown task is one line here, not a failed worker per checkout
-    for c in args.code:
-        if not (Path(c) / "ihac_cli").is_dir():
-            raise UserError(f"--code {c} is not a checkout of ihac (no ihac_cli/ in it); pass one, e.g. a "
-                            "worktree: git worktree add /tmp/v042 cf5ab5f")
+    _entry.require_checkouts(args.code, example="git worktree add /tmp/v042 cf5ab5f")
     codes = [Path(c) for c in args.code]
     versions = {str(c): subprocess.run(["git", "-C", str(c), "rev-parse", "--short", "HEAD"], capture_output=True,
                                        text=True).stdout.strip() for c in codes}
