@@ -33,11 +33,15 @@ def _runs(root: Path) -> dict[str, dict]:
         if name in out:  # one would silently stand for the other
             sys.exit(f"two runs named {name} under {root} ({out[name]['path']}, {result.parent}); "
                      "pass the directory of one study")
-        data = json.loads(result.read_text())
-        config = json.loads((result.parent / "config.json").read_text())
-        out[name] = {"minutes": data["train_time_s"] / 60, "steps": data["env_steps"], "path": result.parent,
-                     "final": data["final_test"]["success_rate"], "row": f"{data.get('env', '?')} {data['method']}",
-                     "commit": (config.get("git") or {}).get("commit", "?")[:7]}
+        try:
+            data = json.loads(result.read_text())
+            config = json.loads((result.parent / "config.json").read_text())
+            out[name] = {"minutes": data["train_time_s"] / 60, "steps": data["env_steps"], "path": result.parent,
+                         "final": data["final_test"]["success_rate"], "row": f"{data.get('env', '?')} {data['method']}",
+                         "commit": (config.get("git") or {}).get("commit", "?")[:7]}
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            sys.exit(f"{result.parent} is not a finished run's record ({exc.__class__.__name__}: {exc}); "
+                     "restore it or pass a directory without it")
     return out
 
 

@@ -66,3 +66,12 @@ def test_two_runs_of_one_name_under_a_directory_is_a_one_line_error(tmp_path):
     _record(tmp_path / "new" / "study-b", "s0", 2.0, 1, "b")
     out = _run(tmp_path / "old", tmp_path / "new")
     assert out.returncode == 1 and out.stderr.strip().startswith("two runs named s0 under") and "Traceback" not in out.stderr
+
+
+def test_a_damaged_record_is_a_one_line_error_naming_it(tmp_path):
+    _record(tmp_path / "old", "s0", 1.0, 1, "a")
+    _record(tmp_path / "new", "s0", 1.0, 1, "b")
+    (tmp_path / "new" / "s0" / "result.json").write_text('{"train_time_s": 60}')  # no env_steps
+    out = _run(tmp_path / "old", tmp_path / "new")
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert out.stderr.strip().startswith(f"{tmp_path / 'new' / 's0'} is not a finished run's record")
