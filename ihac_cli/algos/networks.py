@@ -9,12 +9,17 @@ the one ``TrainConfig.encoder`` names.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from ..envs.encoders import make_encoder
+
+if TYPE_CHECKING:
+    from .working_set import WorkingSet
 
 #: The first layers run over only the input columns that are non-zero somewhere in the batch
 #: when at most this share of them is (MiniGrid's maps: 3 % of a SimpleDoorKey sample's, a
@@ -57,6 +62,9 @@ class ActorCritic(nn.Module):
         # with separate heads nothing else does. Built last, so the heads' initial weights are the
         # same with it or without.
         self.aux_value = _layer(hidden, 1, 1.0) if aux_head else None
+        #: During a PPO update, the first layers' working set (``algos/working_set.py``): the
+        #: compact weights that update trains, which the forward pass then reads.
+        self.working: WorkingSet | None = None
 
     def encoded_shape(self) -> tuple[int, ...]:
         """The shape of one observation's encoding (what the rollout buffer stores)."""
@@ -111,6 +119,11 @@ class ActorCritic(nn.Module):
     def _hidden(self, x: torch.Tensor, cols: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """The actor's and the critic's hidden layers; ``cols``: ``x`` holds only these input columns."""
         actor, critic = self.actor[0], self.critic[0]
+        if self.working is not None:
+            if cols is None:
+                raise RuntimeError("a forward pass over all input columns during an update of the working set")
+            weight_a, weight_c = self.working.take(cols)
+            return F.relu(F.linear(x, weight_a, actor.bias)), F.relu(F.linear(x, weight_c, critic.bias))
         if cols is None:
             return F.relu(actor(x)), F.relu(critic(x))
         return (F.relu(F.linear(x, actor.weight.index_select(1, cols), actor.bias)),

@@ -23,6 +23,7 @@ from ..errors import UserError, env_calls
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
 from .optim import clip_gradients
+from .working_set import clip_and_step, working_set, zero_grad
 
 if TYPE_CHECKING:
     from ..config import TrainConfig
@@ -106,7 +107,7 @@ def minibatch_step(requests: list[UpdateRequest], heads: Any) -> list[dict[str, 
     actions, old_logp, old_values = stacked("actions"), stacked("old_logp"), stacked("old_values")
     advantages, returns = stacked("advantages"), stacked("returns")
     for r in requests:
-        r.algo.optimizer.zero_grad(set_to_none=True)
+        zero_grad(r.algo.net, r.algo.optimizer)
     logits, out = heads(nets)
     values = nets[0]._value(logits, out)
     logp_all = torch.log_softmax(logits, dim=-1)
@@ -142,8 +143,7 @@ def minibatch_step(requests: list[UpdateRequest], heads: Any) -> list[dict[str, 
         loss = loss + terms.distill_coef * extra["distill_loss"]
     loss.sum().backward()  # each seed's loss reaches only its own weights
     for r in requests:
-        clip_gradients(r.algo.net.parameters(), cfg.max_grad_norm)
-        r.algo.optimizer.step()
+        clip_and_step(r.algo.net, r.algo.optimizer, cfg.max_grad_norm)
     with torch.no_grad():
         columns = {"policy_loss": policy_loss, "value_loss": value_loss, "entropy": entropy,
                    "approx_kl": ((ratio - 1) - log_ratio).mean(-1),
@@ -422,17 +422,18 @@ class PPO:
                   "distill_loss": 0.0}
         n_updates = 0
         terms = Terms(distill_coef, critic_only, anchor_coef)
-        for _ in range(cfg.epochs):
-            for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
-                idx = torch.from_numpy(idx)
-                batch = {"obs": obs[idx], "actions": actions[idx], "old_logp": old_logp[idx],
-                         "old_values": old_values[idx], "advantages": advantages[idx], "returns": returns[idx],
-                         "weight": None if weight is None else weight[idx],
-                         "llm_probs": None if llm_probs is None else llm_probs[idx]}
-                parts = yield UpdateRequest(self, batch, cols, terms)
-                for key, value in parts.items():
-                    totals[key] = totals.get(key, 0.0) + value
-                n_updates += 1
+        with working_set(self.net, self.optimizer, cols):
+            for _ in range(cfg.epochs):
+                for idx in buf.minibatches(cfg.minibatch_size, self.shuffler):
+                    idx = torch.from_numpy(idx)
+                    batch = {"obs": obs[idx], "actions": actions[idx], "old_logp": old_logp[idx],
+                             "old_values": old_values[idx], "advantages": advantages[idx],
+                             "returns": returns[idx], "weight": None if weight is None else weight[idx],
+                             "llm_probs": None if llm_probs is None else llm_probs[idx]}
+                    parts = yield UpdateRequest(self, batch, cols, terms)
+                    for key, value in parts.items():
+                        totals[key] = totals.get(key, 0.0) + value
+                    n_updates += 1
         return {k: v / max(n_updates, 1) for k, v in totals.items()}
 
     # --- PPG's auxiliary phase (opt-in; the paper's Crafter base) ----------------------

@@ -1,0 +1,150 @@
+"""A PPO update's working set: the first layers' weight columns that its Adam steps can move.
+
+The first layers see a few hundred to a few thousand of their inputs non-zero (MiniGrid's
+maps: ``networks.SPARSE_INPUT_SHARE``). A column outside the update's inputs gets an exact zero
+gradient at every step, and where its Adam moments are zero too, Adam leaves it, and them,
+as they are: m = β1·0 + (1-β1)·0, v likewise, p - lr·0. So an update need only step the
+columns in its rollout or with a non-zero moment, the *working set*, not the whole
+(hidden, inputs) weight: on TwoDoorKey (6,084 inputs) a PPO run's set ends at 14-40 % of them.
+
+During ``PPO.update_steps`` the working set's weights, gradients and moments are compact copies
+(hidden, |set|). The forward pass takes the minibatch's columns from the copy, autograd builds
+the copy's gradient, and Adam (the same fused kernel, elementwise, so each element the same bit
+for bit) steps the copy. When the update ends, the copies are written back into the layer and
+into ``torch.optim.Adam``'s own state, which checkpoints hold as before. Only gradient
+clipping's norm sees the set's gradients laid out otherwise, so it sums the same terms in
+another order and may round differently in its last bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import TYPE_CHECKING
+
+import torch
+from torch.optim.adam import adam
+
+from .optim import clip_gradients
+
+if TYPE_CHECKING:
+    from .networks import ActorCritic
+
+
+#: An update steps the working set where it is at most this share of the inputs; a larger
+#: one saves less than its copies cost (SimpleDoorKey's weights, 1,444 inputs, stay in the
+#: cache whole; a working TwoDoorKey agent's set passes half of its 6,084 inputs).
+WORKING_SET_SHARE = 0.5
+
+
+class WorkingSet:
+    """The compact copies of one network's first-layer weights over ``columns`` for one update."""
+
+    def __init__(self, net: ActorCritic, optimizer: torch.optim.Adam, cols: torch.Tensor):
+        self.weights = [net.actor[0].weight, net.critic[0].weight]
+        self.optimizer = optimizer
+        states = [self._state(w) for w in self.weights]
+        touched = cols.new_zeros(self.weights[0].shape[1], dtype=torch.bool)
+        touched[cols] = True
+        for state in states:
+            touched |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
+        self.columns = touched.nonzero().squeeze(1)
+        self.position = torch.full_like(touched, -1, dtype=torch.long)
+        self.position[self.columns] = torch.arange(len(self.columns))
+        with torch.no_grad():
+            self.leaves = [w.index_select(1, self.columns).requires_grad_() for w in self.weights]
+        self.exp_avgs = [s["exp_avg"].index_select(1, self.columns) for s in states]
+        self.exp_avg_sqs = [s["exp_avg_sq"].index_select(1, self.columns) for s in states]
+        self.steps = [s["step"] for s in states]
+        self._cols: torch.Tensor | None = None
+        self._at: torch.Tensor | None = None
+
+    def _state(self, weight: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Adam's state of ``weight``, begun as ``torch.optim.Adam`` begins it (fused)."""
+        state = self.optimizer.state[weight]
+        if not state:
+            state["step"] = torch.zeros((), dtype=torch.float32)
+            state["exp_avg"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
+        return state
+
+    def take(self, cols: torch.Tensor) -> list[torch.Tensor]:
+        """The actor's and the critic's first-layer weights at ``cols`` (all in the set)."""
+        if cols is not self._cols:
+            at = self.position[cols]
+            if bool((at < 0).any()):
+                raise RuntimeError("an update's forward pass used input columns outside its working set")
+            self._cols, self._at = cols, at
+        return [leaf.index_select(1, self._at) for leaf in self.leaves]
+
+    def gradient_holders(self, net: ActorCritic) -> list[torch.Tensor]:
+        """``net.parameters()`` with the first-layer weights replaced by their copies: what
+        gradient clipping sees, in the same order."""
+        swap = {id(w): leaf for w, leaf in zip(self.weights, self.leaves, strict=True)}
+        return [swap.get(id(p), p) for p in net.parameters()]
+
+    def zero_grad(self) -> None:
+        for leaf in self.leaves:
+            leaf.grad = None
+
+    def step(self) -> None:
+        """Adam's step of the copies, with the optimizer's settings."""
+        held = [i for i, leaf in enumerate(self.leaves) if leaf.grad is not None]
+        if not held:
+            return
+        group = self.optimizer.param_groups[0]
+        beta1, beta2 = group["betas"]
+        with torch.no_grad():
+            adam([self.leaves[i] for i in held], [self.leaves[i].grad for i in held],
+                                  [self.exp_avgs[i] for i in held], [self.exp_avg_sqs[i] for i in held], [],
+                                  [self.steps[i] for i in held], fused=True, amsgrad=False, beta1=beta1,
+                                  beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
+
+    def write_back(self) -> None:
+        """The copies into the layers and Adam's state."""
+        with torch.no_grad():
+            for weight, leaf, m, v in zip(self.weights, self.leaves, self.exp_avgs, self.exp_avg_sqs, strict=True):
+                state = self.optimizer.state[weight]
+                weight.index_copy_(1, self.columns, leaf)
+                state["exp_avg"].index_copy_(1, self.columns, m)
+                state["exp_avg_sq"].index_copy_(1, self.columns, v)
+
+
+def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> bool:
+    """Whether an update over the input columns ``cols`` can step a working set: the columns
+    are selected and the optimizer is the fused Adam this module reproduces."""
+    if cols is None or not isinstance(optimizer, torch.optim.Adam) or len(optimizer.param_groups) != 1:
+        return False
+    group = optimizer.param_groups[0]
+    return bool(group["fused"]) and not group["amsgrad"] and not group["maximize"] and group["weight_decay"] == 0
+
+
+@contextmanager
+def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> Iterator[None]:
+    """For the duration of one update over the rollout's input columns ``cols``, step the
+    first layers' working set (where ``applies``); written back however the update ends."""
+    ws = WorkingSet(net, optimizer, cols) if applies(net, optimizer, cols) else None  # type: ignore[arg-type]
+    if ws is None or len(ws.columns) > WORKING_SET_SHARE * ws.position.shape[0]:
+        yield
+        return
+    net.working = ws
+    try:
+        yield
+    finally:
+        ws, net.working = net.working, None
+        ws.write_back()
+
+
+def zero_grad(net: ActorCritic, optimizer: torch.optim.Optimizer) -> None:
+    optimizer.zero_grad(set_to_none=True)
+    if net.working is not None:
+        net.working.zero_grad()
+
+
+def clip_and_step(net: ActorCritic, optimizer: torch.optim.Optimizer, max_norm: float) -> None:
+    """Gradient clipping over all of ``net``'s gradients, then Adam's step."""
+    ws = net.working
+    clip_gradients(net.parameters() if ws is None else ws.gradient_holders(net), max_norm)
+    optimizer.step()
+    if ws is not None:
+        ws.step()
