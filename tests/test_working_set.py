@@ -2,6 +2,7 @@
 columns in its rollout or with non-zero Adam moments computes what the whole layers' update
 computes, and leaves the layers and Adam's state as checkpoints hold them."""
 
+import copy
 import dataclasses
 
 import numpy as np
@@ -9,28 +10,31 @@ import pytest
 import torch
 
 from ihac_cli.algos import working_set
-from ihac_cli.algos.ppo import PPO, RolloutState, run_plain
+from ihac_cli.algos.ppo import PPO, RolloutState, plain_step, run_plain
 from ihac_cli.config import TrainConfig
 from ihac_cli.envs import get_task
 from ihac_cli.runstate import make_vector_env, obs_shape
 
 
-def _trained(env: str, updates: int, **overrides) -> PPO:
-    """A PPO on the real task after ``updates`` rollouts and updates from a fixed seed."""
+def _trained(env: str, updates: int, terms: dict | None = None, **overrides) -> PPO:
+    """A PPO on the real task after ``updates`` rollouts and updates (``PPO.update(**terms)``,
+    the anchor frozen after the first) from a fixed seed."""
     cfg = dataclasses.replace(TrainConfig(env=env), num_envs=4, trajectories_per_iteration=8, **overrides).validate()
     task = get_task(env)
     envs = make_vector_env(task, cfg.num_envs)
     obs, _ = envs.reset(seed=list(range(cfg.num_envs)))
     algo = PPO(cfg, obs_shape(task), task.n_actions, task.max_steps)
     state = RolloutState(obs, np.zeros(cfg.num_envs, np.float32), np.zeros(cfg.num_envs, np.int64))
-    for _ in range(updates):
+    for i in range(updates):
         run_plain(algo.rollout(envs, state))
-        algo.update()
+        algo.update(**(terms or {}) if i else {})
+        if i == 0:
+            algo.freeze_anchor()
     return algo
 
 
 def _dense(monkeypatch) -> None:
-    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", -1.0)  # every set is too large: the whole layers
+    monkeypatch.setattr(working_set, "applies", lambda *_: False)  # the whole layers, no copies
 
 
 def _steps_of_the_set(monkeypatch) -> list[int]:
@@ -45,24 +49,54 @@ def _steps_of_the_set(monkeypatch) -> list[int]:
     return calls
 
 
+def _sets(monkeypatch) -> list[tuple[int, int]]:
+    """(the set's columns, the rollout's) of each update that steps a working set."""
+    seen = []
+    columns_of = working_set.WorkingSet.columns_of
+
+    def recorded(net, optimizer, cols):
+        out = columns_of(net, optimizer, cols)
+        seen.append((len(out), len(cols)))
+        return out
+
+    monkeypatch.setattr(working_set.WorkingSet, "columns_of", staticmethod(recorded))
+    return seen
+
+
 def _state(algo: PPO) -> tuple[dict, dict]:
     return algo.net.state_dict(), algo.optimizer.state_dict()["state"]
 
 
-def test_without_clipping_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(monkeypatch):
+TERMS = {"plain": {}, "critic only": {"critic_only": True}, "anchor and distillation":
+         {"anchor_coef": 0.5, "distill_coef": 0.1}}
+
+
+@pytest.mark.parametrize("terms", list(TERMS))
+def test_without_clipping_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(monkeypatch, terms):
     """Adam is elementwise and a column outside the set has a zero gradient and zero moments:
     with the gradient norm below the limit (no clipping, whose norm sums in another order) the
-    weights and Adam's moments are the same floats, over updates whose sets grow."""
-    calls = _steps_of_the_set(monkeypatch)
-    got = _state(_trained("TwoDoorKey", 3, max_grad_norm=1e9))
-    assert calls[0] > 0  # the working set was stepped
+    weights and Adam's moments are the same floats, over updates whose sets hold columns that
+    only their moments keep, with every term of an update."""
+    calls, sets = _steps_of_the_set(monkeypatch), _sets(monkeypatch)
+    got = _state(_trained("TwoDoorKey", 3, TERMS[terms], max_grad_norm=1e9))
+    assert calls[0] > 0 and any(n > rollout for n, rollout in sets)  # stepped, with columns kept by moments
     _dense(monkeypatch)
     calls[0] = 0
-    want = _state(_trained("TwoDoorKey", 3, max_grad_norm=1e9))
+    want = _state(_trained("TwoDoorKey", 3, TERMS[terms], max_grad_norm=1e9))
     assert calls[0] == 0
-    assert all(torch.equal(got[0][k], want[0][k]) for k in want[0])
-    assert sorted(got[1]) == sorted(want[1])
-    assert all(torch.equal(got[1][i][k], want[1][i][k]) for i in want[1] for k in want[1][i])
+    assert list(got[0]) == list(want[0]) and all(torch.equal(got[0][k], want[0][k]) for k in want[0])
+    assert list(got[1]) == list(want[1])  # Adam's state in the same order, so checkpoints list it alike
+    for i in want[1]:
+        assert list(got[1][i]) == list(want[1][i])
+        assert all(torch.equal(got[1][i][k], want[1][i][k]) and got[1][i][k].dtype == want[1][i][k].dtype
+                   for k in want[1][i])
+
+
+def test_hidden_units_off_the_kernels_width_step_the_whole_layers(monkeypatch):
+    """The fused kernel's remainder rounds otherwise (``SIMD_FLOATS``): no working set there."""
+    calls = _steps_of_the_set(monkeypatch)
+    _trained("TwoDoorKey", 1, hidden=20)
+    assert calls[0] == 0
 
 
 def test_with_clipping_an_update_of_the_working_set_differs_only_in_rounding_and_never_outside_it(monkeypatch):
@@ -80,15 +114,40 @@ def test_with_clipping_an_update_of_the_working_set_differs_only_in_rounding_and
     assert torch.equal(first.detach()[:, untouched], initial.actor[0].weight.detach()[:, untouched])
 
 
-def test_after_an_update_the_layers_and_adams_state_are_whole_and_load_into_a_fresh_optimizer():
-    algo = _trained("TwoDoorKey", 1)
+def test_a_checkpointed_update_resumed_in_a_fresh_ppo_goes_on_as_the_whole_layers_would(monkeypatch):
+    """After an update the layers and Adam's state are whole; loaded into a fresh PPO, the next
+    update (a working set again) equals the dense path's from the same checkpoint."""
+    algo = _trained("TwoDoorKey", 2, max_grad_norm=1e9)
     assert algo.net.working is None
-    state = algo.optimizer.state_dict()
-    fresh = PPO(algo.cfg, obs_shape(get_task("TwoDoorKey")), get_task("TwoDoorKey").n_actions, 10)
-    fresh.optimizer.load_state_dict(state)
-    for p, q in zip(algo.net.parameters(), fresh.net.parameters(), strict=True):
-        kept = fresh.optimizer.state[q]
-        assert kept["exp_avg"].shape == p.shape and kept["step"].item() == algo.optimizer.state[p]["step"].item() > 0
+    saved = algo.state_dict()
+    task = get_task("TwoDoorKey")
+    results = []
+    for dense in (False, True):
+        if dense:
+            _dense(monkeypatch)
+        fresh = PPO(algo.cfg, obs_shape(task), task.n_actions, task.max_steps)
+        fresh.load_state_dict(copy.deepcopy(saved))  # as from a file: no tensor shared
+        fresh.buffer = algo.buffer  # the same rollout
+        fresh.update()
+        results.append(_state(fresh))
+    (got_net, got_adam), (want_net, want_adam) = results
+    assert all(torch.equal(got_net[k], want_net[k]) for k in want_net)
+    assert all(torch.equal(got_adam[i][k], want_adam[i][k]) for i in want_adam for k in want_adam[i])
+
+
+def test_an_update_stopped_midway_writes_its_set_back():
+    """A generator closed mid-update (a batch's seed failing, a stopped run) leaves the layers
+    holding what the set's steps made of them, and no set behind."""
+    algo = _trained("TwoDoorKey", 1)
+    steps = algo.update_steps()
+    steps.send(plain_step(next(steps)))
+    ws = algo.net.working
+    assert ws is not None
+    leaves = [leaf.detach().clone() for leaf in ws.leaves]
+    steps.close()
+    assert algo.net.working is None
+    assert torch.equal(algo.net.actor[0].weight.detach()[:, ws.columns], leaves[0])
+    assert torch.equal(algo.net.critic[0].weight.detach()[:, ws.columns], leaves[1])
 
 
 def test_simpledoorkey_sets_past_the_share_step_the_whole_layers(monkeypatch):

@@ -5,12 +5,13 @@ maps: ``networks.SPARSE_INPUT_SHARE``). A column outside the update's inputs get
 gradient at every step, and where its Adam moments are zero too, Adam leaves it, and them,
 as they are: m = β1·0 + (1-β1)·0, v likewise, p - lr·0. So an update need only step the
 columns in its rollout or with a non-zero moment, the *working set*, not the whole
-(hidden, inputs) weight: on TwoDoorKey (6,084 inputs) a PPO run's set ends at 14-40 % of them.
+(hidden, inputs) weight: on TwoDoorKey (6,084 inputs) a PPO run that finds no reward has non-zero
+moments in 14-41 % of them after 5,000 iterations, and its next rollout's columns join those.
 
 During ``PPO.update_steps`` the working set's weights, gradients and moments are compact copies
 (hidden, |set|). The forward pass takes the minibatch's columns from the copy, autograd builds
 the copy's gradient, and Adam (the same fused kernel, elementwise, so each element the same bit
-for bit) steps the copy. When the update ends, the copies are written back into the layer and
+for bit where the hidden units are a multiple of ``SIMD_FLOATS``) steps the copy. When the update ends, the copies are written back into the layer and
 into ``torch.optim.Adam``'s own state, which checkpoints hold as before. Only gradient
 clipping's norm sees the set's gradients laid out otherwise, so it sums the same terms in
 another order and may round differently in its last bit.
@@ -36,34 +37,48 @@ if TYPE_CHECKING:
 #: cache whole; a working TwoDoorKey agent's set passes half of its 6,084 inputs).
 WORKING_SET_SHARE = 0.5
 
+#: The fused Adam kernel steps a tensor's elements 16 at a time (8 with AVX2) and its last
+#: ``numel % 16`` one by one, which may round otherwise. With the hidden units a multiple of
+#: 16, a compact copy and the whole layer have no such remainder: each element the same floats.
+SIMD_FLOATS = 16
+
 
 class WorkingSet:
     """The compact copies of one network's first-layer weights over ``columns`` for one update."""
 
-    def __init__(self, net: ActorCritic, optimizer: torch.optim.Adam, cols: torch.Tensor):
+    def __init__(self, net: ActorCritic, optimizer: torch.optim.Adam, columns: torch.Tensor):
         self.weights = [net.actor[0].weight, net.critic[0].weight]
         self.optimizer = optimizer
+        self.params = list(net.parameters())
         states = [self._state(w) for w in self.weights]
-        touched = cols.new_zeros(self.weights[0].shape[1], dtype=torch.bool)
-        touched[cols] = True
-        for state in states:
-            touched |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
-        self.columns = touched.nonzero().squeeze(1)
-        self.position = torch.full_like(touched, -1, dtype=torch.long)
-        self.position[self.columns] = torch.arange(len(self.columns))
+        self.columns = columns
+        self.position = torch.full((self.weights[0].shape[1],), -1, dtype=torch.long)
+        self.position[columns] = torch.arange(len(columns))
         with torch.no_grad():
-            self.leaves = [w.index_select(1, self.columns).requires_grad_() for w in self.weights]
-        self.exp_avgs = [s["exp_avg"].index_select(1, self.columns) for s in states]
-        self.exp_avg_sqs = [s["exp_avg_sq"].index_select(1, self.columns) for s in states]
+            self.leaves = [w.index_select(1, columns).requires_grad_() for w in self.weights]
+        self.exp_avgs = [s["exp_avg"].index_select(1, columns) for s in states]
+        self.exp_avg_sqs = [s["exp_avg_sq"].index_select(1, columns) for s in states]
         self.steps = [s["step"] for s in states]
         self._cols: torch.Tensor | None = None
         self._at: torch.Tensor | None = None
+
+    @staticmethod
+    def columns_of(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor) -> torch.Tensor:
+        """The working set of an update over the input columns ``cols``: those and the columns
+        with a non-zero Adam moment in either first layer."""
+        touched = torch.zeros(net.actor[0].weight.shape[1], dtype=torch.bool)
+        touched[cols] = True
+        for weight in (net.actor[0].weight, net.critic[0].weight):
+            state = optimizer.state.get(weight)
+            if state:
+                touched |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
+        return touched.nonzero().squeeze(1)
 
     def _state(self, weight: torch.Tensor) -> dict[str, torch.Tensor]:
         """Adam's state of ``weight``, begun as ``torch.optim.Adam`` begins it (fused)."""
         state = self.optimizer.state[weight]
         if not state:
-            state["step"] = torch.zeros((), dtype=torch.float32)
+            state["step"] = torch.zeros((), dtype=torch.float32, device=weight.device)
             state["exp_avg"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
             state["exp_avg_sq"] = torch.zeros_like(weight, memory_format=torch.preserve_format)
         return state
@@ -101,37 +116,44 @@ class WorkingSet:
                                   beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 
     def write_back(self) -> None:
-        """The copies into the layers and Adam's state."""
+        """The copies into the layers and Adam's state; that state in the order
+        ``torch.optim.Adam`` would have begun it, the network's (so checkpoints list it alike)."""
         with torch.no_grad():
             for weight, leaf, m, v in zip(self.weights, self.leaves, self.exp_avgs, self.exp_avg_sqs, strict=True):
                 state = self.optimizer.state[weight]
                 weight.index_copy_(1, self.columns, leaf)
                 state["exp_avg"].index_copy_(1, self.columns, m)
                 state["exp_avg_sq"].index_copy_(1, self.columns, v)
+        held = self.optimizer.state
+        for p in [p for p in self.params if p in held]:
+            held[p] = held.pop(p)
 
 
 def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> bool:
     """Whether an update over the input columns ``cols`` can step a working set: the columns
-    are selected and the optimizer is the fused Adam this module reproduces."""
+    are selected, the optimizer is the fused Adam this module reproduces, and the layers'
+    hidden units are a multiple of ``SIMD_FLOATS``."""
     if cols is None or not isinstance(optimizer, torch.optim.Adam) or len(optimizer.param_groups) != 1:
         return False
     group = optimizer.param_groups[0]
-    return bool(group["fused"]) and not group["amsgrad"] and not group["maximize"] and group["weight_decay"] == 0
+    return (bool(group["fused"]) and not group["amsgrad"] and not group["maximize"] and group["weight_decay"] == 0
+            and net.actor[0].weight.shape[0] % SIMD_FLOATS == 0 and net.critic[0].weight.shape[0] % SIMD_FLOATS == 0)
 
 
 @contextmanager
 def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> Iterator[None]:
     """For the duration of one update over the rollout's input columns ``cols``, step the
     first layers' working set (where ``applies``); written back however the update ends."""
-    ws = WorkingSet(net, optimizer, cols) if applies(net, optimizer, cols) else None  # type: ignore[arg-type]
-    if ws is None or len(ws.columns) > WORKING_SET_SHARE * ws.position.shape[0]:
+    columns = WorkingSet.columns_of(net, optimizer, cols) if applies(net, optimizer, cols) else None  # type: ignore[arg-type]
+    if columns is None or len(columns) > WORKING_SET_SHARE * net.actor[0].weight.shape[1]:
         yield
         return
-    net.working = ws
+    ws = net.working = WorkingSet(net, optimizer, columns)  # type: ignore[arg-type]
     try:
         yield
     finally:
-        ws, net.working = net.working, None
+        if net.working is ws:
+            net.working = None
         ws.write_back()
 
 
