@@ -150,11 +150,16 @@ def test_an_update_stopped_midway_writes_its_set_back():
     assert torch.equal(algo.net.critic[0].weight.detach()[:, ws.columns], leaves[1])
 
 
-def test_simpledoorkey_sets_past_the_share_step_the_whole_layers(monkeypatch):
+def test_sets_past_the_share_and_layers_too_small_to_gain_step_the_whole_layers(monkeypatch):
     calls = _steps_of_the_set(monkeypatch)
-    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", 0.01)
-    _trained("SimpleDoorKey", 1)
+    _trained("SimpleDoorKey", 2)  # 1,444 x 64 weights a layer: under MIN_SKIPPED_WEIGHTS whatever the set
     assert calls[0] == 0
+    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", 0.01)
+    _trained("TwoDoorKey", 1)
+    assert calls[0] == 0
+    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", 0.5)
+    _trained("TwoDoorKey", 1)
+    assert calls[0] > 0
 
 
 def test_a_forward_over_all_columns_during_an_update_of_the_set_is_refused():

@@ -33,9 +33,15 @@ if TYPE_CHECKING:
 
 
 #: An update steps the working set where it is at most this share of the inputs; a larger
-#: one saves less than its copies cost (SimpleDoorKey's weights, 1,444 inputs, stay in the
-#: cache whole; a working TwoDoorKey agent's set passes half of its 6,084 inputs).
+#: one saves less than its copies cost (a working TwoDoorKey agent's set passes half of its
+#: 6,084 inputs late in a run).
 WORKING_SET_SHARE = 0.5
+
+#: ... and where it skips at least this many weights a layer. Below it the whole layers'
+#: Adam step is cheap already (SimpleDoorKey's 1,444 x 64 weights stay in the cache), and the
+#: copies cost what they save: SimpleDoorKey's runs trained 0.90x as fast (0.96x in CPU time)
+#: with the set as without it (``results/benchmarks/throughput-0.5.2/SimpleDoorKey-set-or-not``).
+MIN_SKIPPED_WEIGHTS = 2**17
 
 #: The fused Adam kernel steps a tensor's elements 16 at a time (8 with AVX2) and its last
 #: ``numel % 16`` one by one, which may round otherwise. With the hidden units a multiple of
@@ -143,9 +149,12 @@ def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tens
 @contextmanager
 def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> Iterator[None]:
     """For the duration of one update over the rollout's input columns ``cols``, step the
-    first layers' working set (where ``applies``); written back however the update ends."""
+    first layers' working set (where ``applies``, and the set is small and skips enough:
+    ``WORKING_SET_SHARE``, ``MIN_SKIPPED_WEIGHTS``); written back however the update ends."""
     columns = WorkingSet.columns_of(net, optimizer, cols) if applies(net, optimizer, cols) else None  # type: ignore[arg-type]
-    if columns is None or len(columns) > WORKING_SET_SHARE * net.actor[0].weight.shape[1]:
+    hidden, inputs = net.actor[0].weight.shape
+    if (columns is None or len(columns) > WORKING_SET_SHARE * inputs
+            or (inputs - len(columns)) * hidden < MIN_SKIPPED_WEIGHTS):
         yield
         return
     ws = net.working = WorkingSet(net, optimizer, columns)  # type: ignore[arg-type]
