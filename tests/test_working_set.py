@@ -172,3 +172,38 @@ def test_a_forward_over_all_columns_during_an_update_of_the_set_is_refused():
         with pytest.raises(RuntimeError, match="outside its working set"):
             algo.net.working.take(torch.tensor([algo.net.enc.n_features - 1]))
     assert algo.net.working is None
+
+
+def test_ihacs_phase_i_steps_the_set_and_equals_the_whole_layers_without_clipping(monkeypatch, tmp_path):
+    """Eq. 1's updates (``ihac.update_il``) step the working set too: a short TwoDoorKey IHAC run
+    through both phases, clipping off, gives the same weights as the whole layers do."""
+    import contextlib
+
+    from ihac_cli.algos import ihac
+    from ihac_cli.trainer import train
+
+    calls, in_phase_i = _steps_of_the_set(monkeypatch), [0]
+
+    @contextlib.contextmanager
+    def counted(net, optimizer, cols):
+        with working_set.working_set(net, optimizer, cols):
+            in_phase_i[0] += net.working is not None
+            yield
+
+    monkeypatch.setattr(ihac, "working_set", counted)
+    cfg = TrainConfig(env="TwoDoorKey", method="ihac", iterations=4, num_envs=2, trajectories_per_iteration=4,
+                      llm_backend="oracle", eval_every=4, eval_episodes=1, final_eval_episodes=1,
+                      max_grad_norm=1e9, il_max_grad_norm=1e9).validate()
+    weights = []
+    for dense in (False, True):
+        if dense:
+            _dense(monkeypatch)
+            calls[0] = 0
+        run = tmp_path / ("dense" if dense else "set")
+        run.mkdir()
+        train(cfg, run, progress=False)
+        weights.append(torch.load(run / "checkpoints" / "latest.pt", weights_only=False)["algo"]["net"])
+        assert (calls[0] == 0) == dense
+        if not dense:
+            assert in_phase_i[0] > 0  # eq. 1's updates stepped a set
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[1])

@@ -25,7 +25,7 @@ import torch
 
 from .buffer import RolloutBuffer
 from .networks import ActorCritic
-from .optim import clip_gradients
+from .working_set import clip_and_step, working_set, zero_grad
 
 if TYPE_CHECKING:
     from ..config import TrainConfig
@@ -84,17 +84,18 @@ def update_il(cfg: TrainConfig, net: ActorCritic, optimizer: torch.optim.Optimiz
     (data["obs"], cols), (data["next_obs"], next_cols) = map(net.select_columns, (data["obs"], data["next_obs"]))
     totals: dict[str, float] = {}
     n = 0
-    for _ in range(cfg.epochs):
-        for idx in buf.minibatches(cfg.minibatch_size, shuffler):
-            idx = torch.from_numpy(idx)
-            loss, parts = eq1_loss(cfg, net, target, data["obs"][idx], data["actions"][idx], data["raw_rewards"][idx],
-                                   data["terminated"][idx], data["next_obs"][idx], data["llm_probs"][idx],
-                                   data["next_llm_probs"][idx], train_value, cols, next_cols)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            clip_gradients(net.parameters(), cfg.il_max_grad_norm)
-            optimizer.step()
-            for k, v in parts.items():
-                totals[k] = totals.get(k, 0.0) + v
-            n += 1
+    with working_set(net, optimizer, cols):  # the first layers' columns Adam can move (algos/working_set.py)
+        for _ in range(cfg.epochs):
+            for idx in buf.minibatches(cfg.minibatch_size, shuffler):
+                idx = torch.from_numpy(idx)
+                loss, parts = eq1_loss(cfg, net, target, data["obs"][idx], data["actions"][idx],
+                                       data["raw_rewards"][idx], data["terminated"][idx], data["next_obs"][idx],
+                                       data["llm_probs"][idx], data["next_llm_probs"][idx], train_value, cols,
+                                       next_cols)
+                zero_grad(net, optimizer)
+                loss.backward()
+                clip_and_step(net, optimizer, cfg.il_max_grad_norm)
+                for k, v in parts.items():
+                    totals[k] = totals.get(k, 0.0) + v
+                n += 1
     return {k: v / max(n, 1) for k, v in totals.items()}

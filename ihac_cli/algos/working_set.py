@@ -1,4 +1,5 @@
-"""A PPO update's working set: the first layers' weight columns that its Adam steps can move.
+"""An update's working set: the first layers' weight columns that its Adam steps can move
+(PPO's ``PPO.update_steps`` and IHAC's eq.-1 ``ihac.update_il``).
 
 The first layers see a few hundred to a few thousand of their inputs non-zero (MiniGrid's
 maps: ``networks.SPARSE_INPUT_SHARE``). A column outside the update's inputs gets an exact zero
@@ -8,7 +9,7 @@ columns in its rollout or with a non-zero moment, the *working set*, not the who
 (hidden, inputs) weight: on TwoDoorKey (6,084 inputs) a PPO run that finds no reward has non-zero
 moments in 14-41 % of them after 5,000 iterations, and its next rollout's columns join those.
 
-During ``PPO.update_steps`` the working set's weights, gradients and moments are compact copies
+During an update the working set's weights, gradients and moments are compact copies
 (hidden, |set|). The forward pass takes the minibatch's columns from the copy, autograd builds
 the copy's gradient, and Adam (the same fused kernel, elementwise, so each element the same bit
 for bit where the hidden units are a multiple of ``SIMD_FLOATS``) steps the copy. When the update ends, the copies are written back into the layer and
