@@ -11,9 +11,10 @@ moments in 14-41 % of them after 5,000 iterations, and its next rollout's column
 
 During an update the working set's weights, gradients and moments are compact copies
 (hidden, |set|). The forward pass takes the minibatch's columns from the copy, autograd builds
-the copy's gradient, and Adam (the same fused kernel, elementwise, so each element the same bit
-for bit where the hidden units are a multiple of ``SIMD_FLOATS``) steps the copy. When the update ends, the copies are written back into the layer and
-into ``torch.optim.Adam``'s own state, which checkpoints hold as before. Only gradient
+the copy's gradient, and Adam steps the copy: the same fused kernel, elementwise, so each
+element gets the same floats where the hidden units are a multiple of ``SIMD_FLOATS``. When the
+update ends, the copies are written back into the layer and into ``torch.optim.Adam``'s own
+state, which checkpoints hold as before. Only gradient
 clipping's norm sees the set's gradients laid out otherwise, so it sums the same terms in
 another order and may round differently in its last bit.
 """
@@ -118,9 +119,9 @@ class WorkingSet:
         beta1, beta2 = group["betas"]
         with torch.no_grad():
             adam([self.leaves[i] for i in held], [self.leaves[i].grad for i in held],
-                                  [self.exp_avgs[i] for i in held], [self.exp_avg_sqs[i] for i in held], [],
-                                  [self.steps[i] for i in held], fused=True, amsgrad=False, beta1=beta1,
-                                  beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
+                 [self.exp_avgs[i] for i in held], [self.exp_avg_sqs[i] for i in held], [],
+                 [self.steps[i] for i in held], fused=True, amsgrad=False, beta1=beta1, beta2=beta2,
+                 lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 
     def write_back(self) -> None:
         """The copies into the layers and Adam's state; that state in the order
@@ -168,6 +169,7 @@ def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.
 
 
 def zero_grad(net: ActorCritic, optimizer: torch.optim.Optimizer) -> None:
+    """``optimizer.zero_grad(set_to_none=True)``, the set's copies' gradients too."""
     optimizer.zero_grad(set_to_none=True)
     if net.working is not None:
         net.working.zero_grad()
