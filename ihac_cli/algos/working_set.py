@@ -35,10 +35,9 @@ if TYPE_CHECKING:
 
 
 #: An update steps the working set where it is at most this share of the inputs; a larger
-#: one saves less than its copies cost. On a TwoDoorKey PPO state at iteration 380, its update
-#: took 0.158-0.167 s with a set of 55 % against 0.183-0.189 s with the whole layers, and with
-#: a set of 67 % 0.185-0.188 s against 0.186-0.190 s (one update timed 8 times, twice each).
-WORKING_SET_SHARE = 0.6
+#: one saves less than its copies cost (a working TwoDoorKey agent's set passes half of its
+#: 6,084 inputs late in a run).
+WORKING_SET_SHARE = 0.5
 
 #: ... and where it skips at least this many weights a layer. Below it the whole layers'
 #: Adam step is cheap already (SimpleDoorKey's 1,444 x 64 weights stay in the cache), and the
