@@ -7,24 +7,64 @@ moment (``ihac_cli/algos/working_set.py``), where they are at most ``WORKING_SET
 inputs. For every run directory under the given ones with a ``checkpoints/latest.pt``: its
 iteration, the inputs, and the columns with a non-zero moment in the actor's and the critic's
 first layer and in either, the set's floor for the next update (the next rollout's columns
-join it). A checkpoint pickles the run's envs, and is unpickled here as ``ihac train --resume``
-unpickles it: read only your own runs with this.
+join it). A checkpoint also pickles the run's envs; here it is read as data: tensors and plain
+containers as ``torch.load(weights_only=True)`` allows them, and anything else (the envs) as an
+empty placeholder, so nothing in the file is run and any run directory can be read.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import sys
+import types
 from pathlib import Path
 
 import torch
+from torch._weights_only_unpickler import _get_allowed_globals
+
+
+class _Opaque:
+    """What a checkpoint pickles beyond tensors and plain containers: built from nothing, its
+    state dropped."""
+
+    def __new__(cls, *args, **kwargs):
+        return object.__new__(cls)
+
+    def __init__(self, *args, **kwargs) -> None:
+        pass
+
+    def __call__(self, *args, **kwargs) -> _Opaque:  # a placeholder called as a function
+        return _Opaque()
+
+    def __setstate__(self, state) -> None:
+        pass
+
+    def __setitem__(self, key, value) -> None:
+        pass
+
+    def append(self, value) -> None:
+        pass
+
+    def extend(self, values) -> None:
+        pass
+
+
+class _DataUnpickler(pickle.Unpickler):
+    def find_class(self, module: str, name: str):
+        allowed = _get_allowed_globals().get(f"{module}.{name}")
+        return allowed if allowed is not None else type(name, (_Opaque,), {})
+
+
+_AS_DATA = types.SimpleNamespace(__name__="as_data", Unpickler=_DataUnpickler,
+                                 load=lambda f, **kw: _DataUnpickler(f, **kw).load())
 
 
 def _sizes(run: Path) -> dict | None:
     path = run / "checkpoints" / "latest.pt"
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=False)  # the envs: own runs only (above)
+        ckpt = torch.load(path, map_location="cpu", weights_only=False, pickle_module=_AS_DATA)
         state, net = ckpt["algo"]["optimizer"], ckpt["algo"]["net"]
     except Exception as exc:  # noqa: BLE001 - a damaged checkpoint is named, not a traceback
         sys.exit(f"{path}: not a readable ihac checkpoint ({type(exc).__name__}: {exc}); leave it out")
@@ -46,8 +86,7 @@ def _sizes(run: Path) -> dict | None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("dirs", nargs="+", type=Path,
-                        help="your own run directories, or directories holding them (checkpoints are unpickled)")
+    parser.add_argument("dirs", nargs="+", type=Path, help="run directories, or directories holding them")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args(argv)
     rows: dict[str, dict] = {}

@@ -43,3 +43,28 @@ def test_a_damaged_checkpoint_or_none_is_a_one_line_error(tmp_path):
     (bad / "latest.pt").write_bytes(b"not a checkpoint")
     out = _run(tmp_path)
     assert out.returncode == 1 and "not a readable ihac checkpoint" in out.stderr and "Traceback" not in out.stderr
+
+
+class _Planted:
+    """A checkpoint that would write a file when unpickled, were it run as code."""
+
+    def __init__(self, target: Path) -> None:
+        self.target = target
+
+    def __reduce__(self):
+        return (Path.write_text, (self.target, "ran"))
+
+
+def test_a_checkpoint_is_read_as_data_and_nothing_in_it_runs(tmp_path):
+    target = tmp_path / "planted"
+    run = tmp_path / "r"
+    (run / "checkpoints").mkdir(parents=True)
+    moments = {"step": torch.tensor(3.0), "exp_avg": torch.zeros(64, 10), "exp_avg_sq": torch.zeros(64, 10)}
+    moments["exp_avg_sq"][:, 2] = 1.0
+    torch.save({"algo": {"net": {"actor.0.weight": torch.zeros(64, 10), "critic.0.weight": torch.zeros(64, 10)},
+                         "optimizer": {"state": {0: moments}, "param_groups": []}},
+                "envs": _Planted(target), "progress": {"iteration": 7}}, run / "checkpoints" / "latest.pt")
+    out = _run(tmp_path)
+    assert out.returncode == 0, out.stderr
+    assert not target.exists()  # the planted call was never made
+    assert "iteration 7, 1 of 10 columns (10%); actor 1, critic 0" in out.stdout
