@@ -62,7 +62,7 @@ class ActorCritic(nn.Module):
         # with separate heads nothing else does. Built last, so the heads' initial weights are the
         # same with it or without.
         self.aux_value = _layer(hidden, 1, 1.0) if aux_head else None
-        #: During a PPO update, the first layers' working set (``algos/working_set.py``): the
+        #: During a PPO or eq.-1 update, the first layers' working set (``algos/working_set.py``): the
         #: compact weights that update trains, which the forward pass then reads.
         self.working: WorkingSet | None = None
 

@@ -100,11 +100,11 @@ class WorkingSet:
             self._cols, self._at = cols, at
         return [leaf.index_select(1, self._at) for leaf in self.leaves]
 
-    def gradient_holders(self, net: ActorCritic) -> list[torch.Tensor]:
-        """``net.parameters()`` with the first-layer weights replaced by their copies: what
+    def gradient_holders(self) -> list[torch.Tensor]:
+        """The network's parameters with the first-layer weights replaced by their copies: what
         gradient clipping sees, in the same order."""
         swap = {id(w): leaf for w, leaf in zip(self.weights, self.leaves, strict=True)}
-        return [swap.get(id(p), p) for p in net.parameters()]
+        return [swap.get(id(p), p) for p in self.params]
 
     def zero_grad(self) -> None:
         for leaf in self.leaves:
@@ -153,10 +153,15 @@ def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.
     """For the duration of one update over the rollout's input columns ``cols``, step the
     first layers' working set (where ``applies``, and the set is small and skips enough:
     ``WORKING_SET_SHARE``, ``MIN_SKIPPED_WEIGHTS``); written back however the update ends."""
-    columns = WorkingSet.columns_of(net, optimizer, cols) if applies(net, optimizer, cols) else None  # type: ignore[arg-type]
     hidden, inputs = net.actor[0].weight.shape
-    if (columns is None or len(columns) > WORKING_SET_SHARE * inputs
-            or (inputs - len(columns)) * hidden < MIN_SKIPPED_WEIGHTS):
+
+    def small(n: int) -> bool:
+        return n <= WORKING_SET_SHARE * inputs and (inputs - n) * hidden >= MIN_SKIPPED_WEIGHTS
+
+    # The set holds the rollout's columns at least: where those are too many, skip the moments' pass.
+    columns = (WorkingSet.columns_of(net, optimizer, cols)  # type: ignore[arg-type]
+               if applies(net, optimizer, cols) and small(len(cols)) else None)  # type: ignore[arg-type]
+    if columns is None or not small(len(columns)):
         yield
         return
     ws = net.working = WorkingSet(net, optimizer, columns)  # type: ignore[arg-type]
@@ -178,7 +183,7 @@ def zero_grad(net: ActorCritic, optimizer: torch.optim.Optimizer) -> None:
 def clip_and_step(net: ActorCritic, optimizer: torch.optim.Optimizer, max_norm: float) -> None:
     """Gradient clipping over all of ``net``'s gradients, then Adam's step."""
     ws = net.working
-    clip_gradients(net.parameters() if ws is None else ws.gradient_holders(net), max_norm)
+    clip_gradients(net.parameters() if ws is None else ws.gradient_holders(), max_norm)
     optimizer.step()
     if ws is not None:
         ws.step()
