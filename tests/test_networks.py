@@ -36,6 +36,35 @@ def test_egocentric_view_drops_nothing_of_a_real_observation():
     assert sorted(map(tuple, ego[ego.any(1)])) == sorted(map(tuple, flat[flat.any(1)]))
 
 
+def _ego_cell_by_cell(obs: np.ndarray) -> np.ndarray:
+    """The egocentric view one cell at a time: ego cell (u, v) shows the world cell u to the
+    agent's right and -v ahead of it, or 0 beyond the map."""
+    b, w, _, c = obs.shape
+    out = np.zeros((b, 2 * w - 1, 2 * w - 1, c), obs.dtype)
+    for k in range(b):
+        ax, ay = np.argwhere(obs[k, :, :, 0] == 10)[0]
+        fx, fy = DIRS[obs[k, ax, ay, 3] - 1]
+        rx, ry = -fy, fx
+        for i in range(2 * w - 1):
+            for j in range(2 * w - 1):
+                u, v = i - (w - 1), j - (w - 1)
+                x, y = ax + u * rx - v * fx, ay + u * ry - v * fy
+                if 0 <= x < w and 0 <= y < w:
+                    out[k, i, j] = obs[k, x, y]
+    return out
+
+
+@pytest.mark.parametrize("channels", [4, 5])  # 4: cells moved as one int32; else channel by channel
+def test_egocentric_view_of_random_maps_is_the_cell_by_cell_view(channels):
+    rng = np.random.default_rng(0)
+    w, b = 6, 12
+    obs = rng.integers(0, 9, size=(b, w, w, channels), dtype=np.uint8)
+    for k in range(b):
+        ax, ay = rng.integers(0, w, 2)
+        obs[k, ax, ay, 0], obs[k, ax, ay, 3] = 10, k % 4 + 1
+    np.testing.assert_array_equal(egocentric(torch.from_numpy(obs)).numpy(), _ego_cell_by_cell(obs))
+
+
 @pytest.mark.parametrize("encoder", ["ego", "flat"])
 def test_actor_critic_shapes_and_paper_architecture(encoder):
     net = ActorCritic((10, 10, 4), 6, 64, encoder)

@@ -1,6 +1,7 @@
-"""The first layers' working set (``algos/working_set.py``): a PPO update that steps only the
-columns in its rollout or with non-zero Adam moments computes what the whole layers' update
-computes, and leaves the layers and Adam's state as checkpoints hold them."""
+"""The first layers' working set (``algos/working_set.py``): a PPO or eq.-1 update that steps
+compact copies of the rollout's columns and of the columns with non-zero Adam moments computes
+what the whole layers' update computes, bit for bit, clipped or not, and leaves the layers and
+Adam's state as checkpoints hold them."""
 
 import copy
 import dataclasses
@@ -50,17 +51,29 @@ def _steps_of_the_set(monkeypatch) -> list[int]:
 
 
 def _sets(monkeypatch) -> list[tuple[int, int]]:
-    """(the set's columns, the rollout's) of each update that steps a working set."""
+    """(the set's other columns, the rollout's) of each update that steps a working set."""
     seen = []
-    columns_of = working_set.WorkingSet.columns_of
+    init = working_set.WorkingSet.__init__
 
-    def recorded(net, optimizer, cols):
-        out = columns_of(net, optimizer, cols)
-        seen.append((len(out), len(cols)))
-        return out
+    def recorded(self, net, optimizer, cols, rest):
+        seen.append((len(rest), len(cols)))
+        init(self, net, optimizer, cols, rest)
 
-    monkeypatch.setattr(working_set.WorkingSet, "columns_of", staticmethod(recorded))
+    monkeypatch.setattr(working_set.WorkingSet, "__init__", recorded)
     return seen
+
+
+def _whole_norms(monkeypatch) -> list[int]:
+    """How often clipping took the whole layers' norm."""
+    calls = [0]
+    whole = working_set.WorkingSet._whole
+
+    def counted(self):
+        calls[0] += 1
+        return whole(self)
+
+    monkeypatch.setattr(working_set.WorkingSet, "_whole", counted)
+    return calls
 
 
 def _state(algo: PPO) -> tuple[dict, dict]:
@@ -70,26 +83,44 @@ def _state(algo: PPO) -> tuple[dict, dict]:
 TERMS = {"plain": {}, "critic only": {"critic_only": True}, "anchor and distillation":
          {"anchor_coef": 0.5, "distill_coef": 0.1}}
 
+#: max_grad_norm: never reached; PPO's own; low enough that most steps clip.
+CLIPPING = {"never": 1e9, "default": None, "most steps": 0.05}
 
-@pytest.mark.parametrize("terms", list(TERMS))
-def test_without_clipping_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(monkeypatch, terms):
-    """Adam is elementwise and a column outside the set has a zero gradient and zero moments:
-    with the gradient norm below the limit (no clipping, whose norm sums in another order) the
-    weights and Adam's moments are the same floats, over updates whose sets hold columns that
-    only their moments keep, with every term of an update."""
-    calls, sets = _steps_of_the_set(monkeypatch), _sets(monkeypatch)
-    got = _state(_trained("TwoDoorKey", 3, TERMS[terms], max_grad_norm=1e9))
-    assert calls[0] > 0 and any(n > rollout for n, rollout in sets)  # stepped, with columns kept by moments
-    _dense(monkeypatch)
-    calls[0] = 0
-    want = _state(_trained("TwoDoorKey", 3, TERMS[terms], max_grad_norm=1e9))
-    assert calls[0] == 0
+
+def _assert_same(got: tuple[dict, dict], want: tuple[dict, dict]) -> None:
     assert list(got[0]) == list(want[0]) and all(torch.equal(got[0][k], want[0][k]) for k in want[0])
     assert list(got[1]) == list(want[1])  # Adam's state in the same order, so checkpoints list it alike
     for i in want[1]:
         assert list(got[1][i]) == list(want[1][i])
         assert all(torch.equal(got[1][i][k], want[1][i][k]) and got[1][i][k].dtype == want[1][i][k].dtype
                    for k in want[1][i])
+
+
+@pytest.mark.parametrize("clipping", list(CLIPPING))
+@pytest.mark.parametrize("terms", list(TERMS))
+def test_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(monkeypatch, terms, clipping):
+    """Adam is elementwise, a column outside the set has a zero gradient and zero moments, and
+    clipping near its limit takes the whole layers' norm: the weights and Adam's moments are the
+    same floats, over updates whose sets hold columns that only their moments keep, with every
+    term of an update, clipped or not."""
+    limit = {} if CLIPPING[clipping] is None else {"max_grad_norm": CLIPPING[clipping]}
+    calls, sets, whole = _steps_of_the_set(monkeypatch), _sets(monkeypatch), _whole_norms(monkeypatch)
+    got = _state(_trained("TwoDoorKey", 3, TERMS[terms], **limit))
+    assert calls[0] > 0 and any(rest > 0 for rest, _ in sets)  # stepped, with columns kept by moments
+    assert (whole[0] > 0) == (clipping == "most steps")
+    _dense(monkeypatch)
+    calls[0] = 0
+    want = _state(_trained("TwoDoorKey", 3, TERMS[terms], **limit))
+    assert calls[0] == 0
+    _assert_same(got, want)
+
+
+def test_simpledoorkeys_updates_step_the_set_and_equal_the_whole_layers(monkeypatch):
+    calls = _steps_of_the_set(monkeypatch)
+    got = _state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05))
+    assert calls[0] > 0
+    _dense(monkeypatch)
+    _assert_same(got, _state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05)))
 
 
 def test_hidden_units_off_the_kernels_width_step_the_whole_layers(monkeypatch):
@@ -99,16 +130,10 @@ def test_hidden_units_off_the_kernels_width_step_the_whole_layers(monkeypatch):
     assert calls[0] == 0
 
 
-def test_with_clipping_an_update_of_the_working_set_differs_only_in_rounding_and_never_outside_it(monkeypatch):
+def test_columns_outside_the_set_keep_their_initial_weights():
     algo = _trained("TwoDoorKey", 2)
-    got = _state(algo)
-    _dense(monkeypatch)
-    want = _state(_trained("TwoDoorKey", 2))
-    for k in want[0]:
-        assert torch.allclose(got[0][k], want[0][k], rtol=1e-4, atol=1e-6), k
     first = algo.net.actor[0].weight
-    moments = algo.optimizer.state[first]
-    untouched = ~((moments["exp_avg"] != 0).any(0) | (moments["exp_avg_sq"] != 0).any(0))
+    untouched = ~working_set.moved(algo.net, algo.optimizer)
     assert untouched.any() and not untouched.all()
     initial = PPO(algo.cfg, obs_shape(get_task("TwoDoorKey")), get_task("TwoDoorKey").n_actions, 10).net
     assert torch.equal(first.detach()[:, untouched], initial.actor[0].weight.detach()[:, untouched])
@@ -117,7 +142,7 @@ def test_with_clipping_an_update_of_the_working_set_differs_only_in_rounding_and
 def test_a_checkpointed_update_resumed_in_a_fresh_ppo_goes_on_as_the_whole_layers_would(monkeypatch):
     """After an update the layers and Adam's state are whole; loaded into a fresh PPO, the next
     update (a working set again) equals the dense path's from the same checkpoint."""
-    algo = _trained("TwoDoorKey", 2, max_grad_norm=1e9)
+    algo = _trained("TwoDoorKey", 2, max_grad_norm=0.05)
     assert algo.net.working is None
     saved = algo.state_dict()
     task = get_task("TwoDoorKey")
@@ -130,53 +155,43 @@ def test_a_checkpointed_update_resumed_in_a_fresh_ppo_goes_on_as_the_whole_layer
         fresh.buffer = algo.buffer  # the same rollout
         fresh.update()
         results.append(_state(fresh))
-    (got_net, got_adam), (want_net, want_adam) = results
-    assert all(torch.equal(got_net[k], want_net[k]) for k in want_net)
-    assert all(torch.equal(got_adam[i][k], want_adam[i][k]) for i in want_adam for k in want_adam[i])
+    _assert_same(*results)
 
 
 def test_an_update_stopped_midway_writes_its_set_back():
     """A generator closed mid-update (a batch's seed failing, a stopped run) leaves the layers
     holding what the set's steps made of them, and no set behind."""
-    algo = _trained("TwoDoorKey", 1)
+    algo = _trained("TwoDoorKey", 2)
     steps = algo.update_steps()
     steps.send(plain_step(next(steps)))
     ws = algo.net.working
-    assert ws is not None
+    assert ws is not None and len(ws.rest_cols) > 0
     leaves = [leaf.detach().clone() for leaf in ws.leaves]
+    rest = [r.clone() for r in ws.rest]
     steps.close()
     assert algo.net.working is None
-    assert torch.equal(algo.net.actor[0].weight.detach()[:, ws.columns], leaves[0])
-    assert torch.equal(algo.net.critic[0].weight.detach()[:, ws.columns], leaves[1])
+    for layer, leaf, moved in zip((algo.net.actor[0], algo.net.critic[0]), leaves, rest, strict=True):
+        assert torch.equal(layer.weight.detach()[:, ws.cols], leaf)
+        assert torch.equal(layer.weight.detach()[:, ws.rest_cols], moved)
 
 
-def test_sets_past_the_share_and_layers_too_small_to_gain_step_the_whole_layers(monkeypatch):
-    calls = _steps_of_the_set(monkeypatch)
-    _trained("SimpleDoorKey", 2)  # 1,444 x 64 weights a layer: under MIN_SKIPPED_WEIGHTS whatever the set
-    assert calls[0] == 0
-    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", 0.01)
-    _trained("TwoDoorKey", 1)
-    assert calls[0] == 0
-    monkeypatch.setattr(working_set, "WORKING_SET_SHARE", 0.5)
-    _trained("TwoDoorKey", 1)
-    assert calls[0] > 0
-
-
-def test_a_forward_over_all_columns_during_an_update_of_the_set_is_refused():
+def test_a_forward_over_other_columns_during_an_update_of_the_set_is_refused():
     algo = _trained("TwoDoorKey", 1)
     cols = torch.arange(10)
     with working_set.working_set(algo.net, algo.optimizer, cols):
         assert algo.net.working is not None
         with pytest.raises(RuntimeError, match="all input columns"):
             algo.net.forward_encoded(torch.ones(2, *algo.net.encoded_shape(), dtype=torch.uint8))  # dense
-        with pytest.raises(RuntimeError, match="outside its working set"):
+        with pytest.raises(RuntimeError, match="other than its rollout's"):
             algo.net.working.take(torch.tensor([algo.net.enc.n_features - 1]))
+        assert algo.net.working.take(cols.clone()) is algo.net.working.leaves  # the same columns
     assert algo.net.working is None
 
 
-def test_ihacs_phase_i_steps_the_set_and_equals_the_whole_layers_without_clipping(monkeypatch, tmp_path):
+@pytest.mark.parametrize("clipping", [1e9, 0.05])
+def test_ihacs_phase_i_steps_the_set_and_equals_the_whole_layers(monkeypatch, tmp_path, clipping):
     """Eq. 1's updates (``ihac.update_il``) step the working set too: a short TwoDoorKey IHAC run
-    through both phases, clipping off, gives the same weights as the whole layers do."""
+    through both phases gives the same weights as the whole layers do, clipped or not."""
     import contextlib
 
     from ihac_cli.algos import ihac
@@ -193,7 +208,7 @@ def test_ihacs_phase_i_steps_the_set_and_equals_the_whole_layers_without_clippin
     monkeypatch.setattr(ihac, "working_set", counted)
     cfg = TrainConfig(env="TwoDoorKey", method="ihac", iterations=4, num_envs=2, trajectories_per_iteration=4,
                       llm_backend="oracle", eval_every=4, eval_episodes=1, final_eval_episodes=1,
-                      max_grad_norm=1e9, il_max_grad_norm=1e9).validate()
+                      max_grad_norm=clipping, il_max_grad_norm=clipping).validate()
     weights = []
     for dense in (False, True):
         if dense:

@@ -1,22 +1,31 @@
 """An update's working set: the first layers' weight columns that its Adam steps can move
-(PPO's ``PPO.update_steps`` and IHAC's eq.-1 ``ihac.update_il``).
+(PPO's ``PPO.update_steps`` and IHAC's eq.-1 ``ihac.update_il``), held as compact copies for
+the update, which then computes what stepping the whole layers computes, bit for bit.
 
-The first layers see a few hundred to a few thousand of their inputs non-zero (MiniGrid's
-maps: ``networks.SPARSE_INPUT_SHARE``). A column outside the update's inputs gets an exact zero
-gradient at every step, and where its Adam moments are zero too, Adam leaves it, and them,
-as they are: m = β1·0 + (1-β1)·0, v likewise, p - lr·0. So an update need only step the
-columns in its rollout or with a non-zero moment, the *working set*, not the whole
-(hidden, inputs) weight: on TwoDoorKey (6,084 inputs) a PPO run that finds no reward has non-zero
-moments in 14-41 % of them after 5,000 iterations, and its next rollout's columns join those.
+An update selects its rollout's non-zero input columns once (``ActorCritic.select_columns``:
+MiniGrid's maps, ``networks.SPARSE_INPUT_SHARE``), and every minibatch's forward pass reads
+the first layers' weights at those columns. During the update the set holds them in two parts:
 
-During an update the working set's weights, gradients and moments are compact copies
-(hidden, |set|). The forward pass takes the minibatch's columns from the copy, autograd builds
-the copy's gradient, and Adam steps the copy: the same fused kernel, elementwise, so each
-element gets the same floats where the hidden units are a multiple of ``SIMD_FLOATS``. When the
-update ends, the copies are written back into the layer and into ``torch.optim.Adam``'s own
-state, which checkpoints hold as before. Only gradient
-clipping's norm sees the set's gradients laid out otherwise, so it sums the same terms in
-another order and may round differently in its last bit.
+- the rollout's columns (``leaves``), in the order the forward pass reads them. The forward
+  pass multiplies by them directly and autograd builds their gradient: the whole layers'
+  path instead gathers those columns from each layer at every minibatch and scatters their
+  gradient back into a zero gradient of the layer's whole shape;
+- the other columns with a non-zero Adam moment (``rest``). Their gradient is an exact zero at
+  every step, but Adam still moves them while their moments decay, so they are stepped with a
+  zero gradient.
+
+A column in neither part has a zero gradient and zero moments, and Adam leaves it, and them,
+as they are: m = β1·0 + (1-β1)·0, v likewise, p - lr·0. On TwoDoorKey (6,084 inputs) a PPO run
+that finds no reward has non-zero moments in 14-41 % of them after 5,000 iterations.
+
+Why the floats are the same: the products are the same products over the same layouts; Adam
+is elementwise (the same fused kernel; each element the same floats where the hidden units
+are a multiple of ``SIMD_FLOATS``); gradient clipping's norm is the one thing that sums
+differently over the copies. So it is taken over the copies first and, only where that
+comes within ``CLIP_MARGIN`` of the limit, again over the whole layers' gradients as they lie
+(a zero buffer with the rollout's columns copied in), and that norm decides and scales the
+clipping. When the update ends, the copies are written back into the layers and into
+``torch.optim.Adam``'s own state, which checkpoints hold as before.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ from contextlib import contextmanager
 from typing import TYPE_CHECKING
 
 import torch
+from torch import nn
 from torch.optim.adam import adam
 
 from .optim import clip_gradients
@@ -34,53 +44,50 @@ if TYPE_CHECKING:
     from .networks import ActorCritic
 
 
-#: An update steps the working set where it is at most this share of the inputs; a larger
-#: one saves less than its copies cost (a working TwoDoorKey agent's set passes half of its
-#: 6,084 inputs late in a run).
-WORKING_SET_SHARE = 0.5
-
-#: ... and where it skips at least this many weights a layer. Below it the whole layers'
-#: Adam step is cheap already (SimpleDoorKey's 1,444 x 64 weights stay in the cache), and the
-#: copies cost what they save: SimpleDoorKey's runs trained 0.90x as fast (0.96x in CPU time)
-#: with the set as without it (``results/benchmarks/throughput-0.5.2/SimpleDoorKey-set-or-not``).
-MIN_SKIPPED_WEIGHTS = 2**17
-
 #: The fused Adam kernel steps a tensor's elements 16 at a time (8 with AVX2) and its last
 #: ``numel % 16`` one by one, which may round otherwise. With the hidden units a multiple of
 #: 16, a compact copy and the whole layer have no such remainder: each element the same floats.
 SIMD_FLOATS = 16
 
+#: Where the copies' gradient norm is below the limit by more than this share, the whole
+#: layers' norm (the same squares summed in another order, off by far less) is below it too,
+#: and nothing is clipped either way. Within it the whole layers' norm is taken: at most a few
+#: steps in a hundred (0.4-0.7 % of TwoDoorKey's and SimpleDoorKey's PPO minibatch steps over a
+#: run's first 40 iterations were clipped at all).
+CLIP_MARGIN = 0.01
+
 
 class WorkingSet:
-    """The compact copies of one network's first-layer weights over ``columns`` for one update."""
+    """The compact copies of one network's first-layer weights for one update over the input
+    columns ``cols``, with ``rest`` the other columns whose Adam moments are non-zero."""
 
-    def __init__(self, net: ActorCritic, optimizer: torch.optim.Adam, columns: torch.Tensor):
+    def __init__(self, net: ActorCritic, optimizer: torch.optim.Adam, cols: torch.Tensor, rest: torch.Tensor):
         self.weights = [net.actor[0].weight, net.critic[0].weight]
         self.optimizer = optimizer
         self.params = list(net.parameters())
         states = [self._state(w) for w in self.weights]
-        self.columns = columns
-        self.position = torch.full((self.weights[0].shape[1],), -1, dtype=torch.long)
-        self.position[columns] = torch.arange(len(columns))
+        self.cols, self.rest_cols = cols, rest
         with torch.no_grad():
-            self.leaves = [w.index_select(1, columns).requires_grad_() for w in self.weights]
-        self.exp_avgs = [s["exp_avg"].index_select(1, columns) for s in states]
-        self.exp_avg_sqs = [s["exp_avg_sq"].index_select(1, columns) for s in states]
+            self.leaves = [w.index_select(1, cols).requires_grad_() for w in self.weights]
+            self.rest = [w.index_select(1, rest) for w in self.weights]
+        self.exp_avgs = [s["exp_avg"].index_select(1, cols) for s in states]
+        self.exp_avg_sqs = [s["exp_avg_sq"].index_select(1, cols) for s in states]
+        self.rest_exp_avgs = [s["exp_avg"].index_select(1, rest) for s in states]
+        self.rest_exp_avg_sqs = [s["exp_avg_sq"].index_select(1, rest) for s in states]
+        self.rest_grads = [torch.zeros_like(r) for r in self.rest]  # never written: an exact zero
         self.steps = [s["step"] for s in states]
-        self._cols: torch.Tensor | None = None
-        self._at: torch.Tensor | None = None
+        # The kernel counts a step for each tensor it is given: the rest's own counters, kept
+        # level with the layers' (which are Adam's state itself).
+        self.rest_steps = [s.clone() for s in self.steps]
+        self._whole_grads: list[torch.Tensor] | None = None
 
     @staticmethod
     def columns_of(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor) -> torch.Tensor:
         """The working set of an update over the input columns ``cols``: those and the columns
-        with a non-zero Adam moment in either first layer."""
+        with a non-zero Adam moment in either first layer, in input order."""
         touched = torch.zeros(net.actor[0].weight.shape[1], dtype=torch.bool)
         touched[cols] = True
-        for weight in (net.actor[0].weight, net.critic[0].weight):
-            state = optimizer.state.get(weight)
-            if state:
-                touched |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
-        return touched.nonzero().squeeze(1)
+        return (touched | moved(net, optimizer)).nonzero().squeeze(1)
 
     def _state(self, weight: torch.Tensor) -> dict[str, torch.Tensor]:
         """Adam's state of ``weight``, begun as ``torch.optim.Adam`` begins it (fused)."""
@@ -92,49 +99,94 @@ class WorkingSet:
         return state
 
     def take(self, cols: torch.Tensor) -> list[torch.Tensor]:
-        """The actor's and the critic's first-layer weights at ``cols`` (all in the set)."""
-        if cols is not self._cols:
-            at = self.position[cols]
-            if bool((at < 0).any()):
-                raise RuntimeError("an update's forward pass used input columns outside its working set")
-            self._cols, self._at = cols, at
-        return [leaf.index_select(1, self._at) for leaf in self.leaves]
-
-    def gradient_holders(self) -> list[torch.Tensor]:
-        """The network's parameters with the first-layer weights replaced by their copies: what
-        gradient clipping sees, in the same order."""
-        swap = {id(w): leaf for w, leaf in zip(self.weights, self.leaves, strict=True)}
-        return [swap.get(id(p), p) for p in self.params]
+        """The actor's and the critic's first-layer weights at ``cols``: the update's own columns."""
+        if cols is not self.cols and not torch.equal(cols, self.cols):
+            raise RuntimeError("an update's forward pass used input columns other than its rollout's")
+        return self.leaves
 
     def zero_grad(self) -> None:
         for leaf in self.leaves:
             leaf.grad = None
 
+    def clip(self, max_norm: float) -> None:
+        """Gradient clipping as the whole layers' (``optim.clip_gradients``) clips."""
+        swap = {id(w): leaf for w, leaf in zip(self.weights, self.leaves, strict=True)}
+        holders = [p for p in (swap.get(id(p), p) for p in self.params) if p.grad is not None]
+        if not holders:
+            return
+        total = nn.utils.get_total_norm([p.grad for p in holders], foreach=True)
+        if float(total) * (1 + CLIP_MARGIN) + 1e-6 < max_norm:
+            return  # within the limit, by more than any difference in summation order
+        whole = self._whole()
+        grads = []
+        for p in self.params:
+            i = next((j for j, w in enumerate(self.weights) if w is p), None)
+            if i is None:
+                if p.grad is not None:
+                    grads.append(p.grad)
+            elif self.leaves[i].grad is not None:
+                grads.append(whole[i].index_copy_(1, self.cols, self.leaves[i].grad))
+        total = nn.utils.get_total_norm(grads, foreach=True)
+        if (max_norm / (total + 1e-6)).item() < 1.0:
+            nn.utils.clip_grads_with_norm_(holders, max_norm, total, foreach=True)
+
+    def _whole(self) -> list[torch.Tensor]:
+        """Gradients of the whole layers' shape, zero outside the rollout's columns (which each
+        clipped step overwrites): made at the update's first step near the limit."""
+        if self._whole_grads is None:
+            self._whole_grads = [torch.zeros_like(w) for w in self.weights]
+        return self._whole_grads
+
     def step(self) -> None:
-        """Adam's step of the copies, with the optimizer's settings."""
+        """Adam's step of the copies, with the optimizer's settings: a layer's rest where its
+        rollout's columns have a gradient (else the whole layer would not be stepped)."""
         held = [i for i, leaf in enumerate(self.leaves) if leaf.grad is not None]
         if not held:
             return
+        params, grads, exp_avgs, exp_avg_sqs, steps = [], [], [], [], []
+        for i in held:
+            params.append(self.leaves[i])
+            grads.append(self.leaves[i].grad)
+            exp_avgs.append(self.exp_avgs[i])
+            exp_avg_sqs.append(self.exp_avg_sqs[i])
+            steps.append(self.steps[i])
+            if len(self.rest_cols):
+                params.append(self.rest[i])
+                grads.append(self.rest_grads[i])
+                exp_avgs.append(self.rest_exp_avgs[i])
+                exp_avg_sqs.append(self.rest_exp_avg_sqs[i])
+                steps.append(self.rest_steps[i])
         group = self.optimizer.param_groups[0]
         beta1, beta2 = group["betas"]
         with torch.no_grad():
-            adam([self.leaves[i] for i in held], [self.leaves[i].grad for i in held],
-                 [self.exp_avgs[i] for i in held], [self.exp_avg_sqs[i] for i in held], [],
-                 [self.steps[i] for i in held], fused=True, amsgrad=False, beta1=beta1, beta2=beta2,
-                 lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
+            adam(params, grads, exp_avgs, exp_avg_sqs, [], steps, fused=True, amsgrad=False, beta1=beta1,
+                 beta2=beta2, lr=group["lr"], weight_decay=0.0, eps=group["eps"], maximize=False)
 
     def write_back(self) -> None:
         """The copies into the layers and Adam's state; that state in the order
         ``torch.optim.Adam`` would have begun it, the network's (so checkpoints list it alike)."""
         with torch.no_grad():
-            for weight, leaf, m, v in zip(self.weights, self.leaves, self.exp_avgs, self.exp_avg_sqs, strict=True):
+            for i, weight in enumerate(self.weights):
                 state = self.optimizer.state[weight]
-                weight.index_copy_(1, self.columns, leaf)
-                state["exp_avg"].index_copy_(1, self.columns, m)
-                state["exp_avg_sq"].index_copy_(1, self.columns, v)
+                for cols, leaf, m, v in ((self.cols, self.leaves[i], self.exp_avgs[i], self.exp_avg_sqs[i]),
+                                         (self.rest_cols, self.rest[i], self.rest_exp_avgs[i],
+                                          self.rest_exp_avg_sqs[i])):
+                    weight.index_copy_(1, cols, leaf)
+                    state["exp_avg"].index_copy_(1, cols, m)
+                    state["exp_avg_sq"].index_copy_(1, cols, v)
         held = self.optimizer.state
         for p in [p for p in self.params if p in held]:
             held[p] = held.pop(p)
+
+
+def moved(net: ActorCritic, optimizer: torch.optim.Optimizer) -> torch.Tensor:
+    """Per input column, whether either first layer has a non-zero Adam moment there."""
+    out = torch.zeros(net.actor[0].weight.shape[1], dtype=torch.bool)
+    for weight in (net.actor[0].weight, net.critic[0].weight):
+        state = optimizer.state.get(weight)
+        if state:
+            out |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
+    return out
 
 
 def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> bool:
@@ -151,20 +203,14 @@ def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tens
 @contextmanager
 def working_set(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> Iterator[None]:
     """For the duration of one update over the rollout's input columns ``cols``, step the
-    first layers' working set (where ``applies``, and the set is small and skips enough:
-    ``WORKING_SET_SHARE``, ``MIN_SKIPPED_WEIGHTS``); written back however the update ends."""
-    hidden, inputs = net.actor[0].weight.shape
-
-    def small(n: int) -> bool:
-        return n <= WORKING_SET_SHARE * inputs and (inputs - n) * hidden >= MIN_SKIPPED_WEIGHTS
-
-    # The set holds the rollout's columns at least: where those are too many, skip the moments' pass.
-    columns = (WorkingSet.columns_of(net, optimizer, cols)  # type: ignore[arg-type]
-               if applies(net, optimizer, cols) and small(len(cols)) else None)  # type: ignore[arg-type]
-    if columns is None or not small(len(columns)):
+    first layers' working set (where ``applies``); written back however the update ends."""
+    if not applies(net, optimizer, cols):
         yield
         return
-    ws = net.working = WorkingSet(net, optimizer, columns)  # type: ignore[arg-type]
+    assert cols is not None
+    rest = moved(net, optimizer)
+    rest[cols] = False
+    ws = net.working = WorkingSet(net, optimizer, cols, rest.nonzero().squeeze(1))  # type: ignore[arg-type]
     try:
         yield
     finally:
@@ -183,7 +229,10 @@ def zero_grad(net: ActorCritic, optimizer: torch.optim.Optimizer) -> None:
 def clip_and_step(net: ActorCritic, optimizer: torch.optim.Optimizer, max_norm: float) -> None:
     """Gradient clipping over all of ``net``'s gradients, then Adam's step."""
     ws = net.working
-    clip_gradients(net.parameters() if ws is None else ws.gradient_holders(), max_norm)
+    if ws is None:
+        clip_gradients(net.parameters(), max_norm)
+        optimizer.step()
+        return
+    ws.clip(max_norm)
     optimizer.step()
-    if ws is not None:
-        ws.step()
+    ws.step()

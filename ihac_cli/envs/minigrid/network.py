@@ -14,7 +14,6 @@ import functools
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ..encoders import Encoder, register_encoder
 from .planning import DIR_VEC  # MiniGrid: east, south, west, north
@@ -52,42 +51,46 @@ class FlatEncoder(MapEncoder):
 
 
 @functools.lru_cache(maxsize=8)
-def _ego_offsets(w: int) -> torch.Tensor:
+def _ego_offsets(w: int) -> np.ndarray:
     """(4, 2w-1, 2w-1, 2) world offsets, per heading, of every egocentric cell (u, v):
     u counts cells to the agent's right, -v cells ahead of it."""
-    span = torch.arange(2 * w - 1) - (w - 1)
-    u, v = span[:, None].expand(-1, 2 * w - 1), span[None, :].expand(2 * w - 1, -1)
+    span = np.arange(2 * w - 1) - (w - 1)
+    u, v = np.broadcast_to(span[:, None], (2 * w - 1,) * 2), np.broadcast_to(span[None, :], (2 * w - 1,) * 2)
     out = []
     for fx, fy in DIR_VEC:
         rx, ry = -fy, fx
-        out.append(torch.stack([u * rx - v * fx, u * ry - v * fy], -1))
-    return torch.stack(out)
+        out.append(np.stack([u * rx - v * fx, u * ry - v * fy], -1))
+    return np.stack(out)
 
 
 def egocentric(obs: torch.Tensor) -> torch.Tensor:
     """(B, W, W, C) memory maps -> (B, 2W-1, 2W-1, C): shifted so the agent sits at the
     centre (W-1, W-1) and turned so the cell it faces is always (W-1, W-2) and the cell
-    to its right (W, W-1). Nothing is dropped; cells beyond the map read as unseen (0)."""
+    to its right (W, W-1). Nothing is dropped; cells beyond the map read as unseen (0).
+    In NumPy: a step's handful of small integer operations cost a fifth of torch's dispatch."""
     b, w, h, c = obs.shape
     if w != h:
         raise ValueError("egocentric encoding needs a square map")
-    agent = (obs[..., 0] == AGENT).reshape(b, -1).to(torch.uint8).argmax(-1)
-    direction = obs.reshape(b, -1, c)[torch.arange(b), agent, 3].long() - 1
+    maps = np.ascontiguousarray(obs.numpy())
+    agent = (maps[..., 0] == AGENT).reshape(b, -1).argmax(-1)
+    direction = maps.reshape(b, -1, c)[np.arange(b), agent, 3].astype(np.int64) - 1
     # One gather from the padded map: flat index of (agent + offset), shifted by the padding.
     p = 3 * w - 2
     ax, ay = agent // h + (w - 1), agent % h + (h - 1)
     index = _ego_flat_offsets(w)[direction] + (ax * p + ay)[:, None]  # (B, (2w-1)^2)
     if c == 4:  # move whole cells: the 4 channels of a cell as one int32 (4x fewer elements)
-        cells = obs.contiguous().view(torch.int32).reshape(b, w, h)
-        padded = F.pad(cells, (h - 1, h - 1, w - 1, w - 1)).reshape(b, p * p)
-        return padded.gather(1, index).view(torch.uint8).reshape(b, 2 * w - 1, 2 * h - 1, c)
-    padded = F.pad(obs, (0, 0, h - 1, h - 1, w - 1, w - 1)).reshape(b, p * p, c)
-    out = padded.gather(1, index[:, :, None].expand(-1, -1, c))
-    return out.reshape(b, 2 * w - 1, 2 * h - 1, c)
+        padded = np.zeros((b, p, p), np.int32)
+        padded[:, w - 1:2 * w - 1, h - 1:2 * h - 1] = maps.view(np.int32).reshape(b, w, h)
+        out = np.take_along_axis(padded.reshape(b, p * p), index, 1).view(np.uint8)
+    else:
+        padded = np.zeros((b, p, p, c), maps.dtype)
+        padded[:, w - 1:2 * w - 1, h - 1:2 * h - 1] = maps
+        out = np.take_along_axis(padded.reshape(b, p * p, c), index[:, :, None], 1)
+    return torch.from_numpy(out.reshape(b, 2 * w - 1, 2 * h - 1, c))
 
 
 @functools.lru_cache(maxsize=8)
-def _ego_flat_offsets(w: int) -> torch.Tensor:
+def _ego_flat_offsets(w: int) -> np.ndarray:
     """(4, (2w-1)^2) offsets of the egocentric cells in the flattened padded map."""
     off = _ego_offsets(w)
     return (off[..., 0] * (3 * w - 2) + off[..., 1]).reshape(4, -1)
