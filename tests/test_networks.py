@@ -119,3 +119,53 @@ def test_the_first_layers_over_the_non_zero_columns_compute_the_dense_maths(env)
     assert all(torch.allclose(a, b, rtol=1e-5, atol=1e-6) for a, b in zip(*grads))
     unseen = np.setdiff1d(np.arange(dense_x.shape[1]), cols.numpy())
     assert not grads[0][0][:, unseen].any()  # a column that is zero everywhere gets no gradient either way
+
+
+@pytest.mark.parametrize("shape", [(8, 6084), (300, 1444), (7, 13), (5, 18), (3, 40)])
+def test_sparse_columns_are_the_columns_non_zero_in_some_row(shape):
+    from ihac_cli.algos.networks import SPARSE_INPUT_SHARE, _sparse_columns, seen_columns
+
+    rng = np.random.default_rng(1)
+    for density in (0.01, 0.3, 0.9):
+        x = torch.from_numpy(((rng.random(shape) < density) * rng.integers(1, 256, shape)).astype(np.uint8))
+        want = x.any(0).nonzero().squeeze(1)
+        got = _sparse_columns(x)
+        if len(want) > SPARSE_INPUT_SHARE * shape[1]:
+            assert got is None
+        else:
+            assert got is not None and got.dtype == torch.int64 and torch.equal(got, want)
+        if got is not None:
+            assert torch.equal(_sparse_columns(x.float()), want)  # the float path
+    stacked = torch.from_numpy(rng.integers(0, 2, (3, *shape)).astype(np.uint8) * 7)
+    assert torch.equal(seen_columns(stacked), stacked.any(1))  # per seed, as StackedActor asks
+
+
+@pytest.mark.parametrize("change", ["fused adam", "in place", "load_state_dict"])
+def test_acting_after_the_weights_change_uses_the_new_weights(change):
+    """The acting copies of the first layers (``ActorCritic._weights_at``) are never stale:
+    fused Adam moves the weights without bumping their version counters."""
+    net = ActorCritic((6, 6, 4), 6, 16, "ego")
+    obs = torch.zeros(4, 6, 6, 4, dtype=torch.uint8)
+    obs[:, 2, 2, 0], obs[:, 2, 2, 3], obs[:, 1, 3, 0] = 10, 1, 5
+
+    def forward_anew():  # the columns gathered from the layers, as with a gradient wanted
+        with torch.enable_grad():
+            return net(obs)
+
+    with torch.no_grad():
+        before = net(obs)
+    assert all(torch.equal(a, b) for a, b in zip(before, forward_anew(), strict=True))
+    if change == "fused adam":
+        opt = torch.optim.Adam(net.parameters(), lr=0.1, fused=True)
+        forward_anew()[0].sum().backward()
+        opt.step()
+    elif change == "in place":
+        with torch.no_grad():
+            net.actor[0].weight.mul_(2)
+    else:
+        other = ActorCritic((6, 6, 4), 6, 16, "ego")
+        net.load_state_dict(other.state_dict())
+    with torch.no_grad():
+        after = net(obs)
+    assert not torch.equal(after[0], before[0])
+    assert all(torch.equal(a, b.detach()) for a, b in zip(after, forward_anew(), strict=True))

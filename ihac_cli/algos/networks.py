@@ -15,6 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.optim.optimizer import register_optimizer_step_post_hook
 
 from ..envs.encoders import make_encoder
 
@@ -28,10 +29,32 @@ if TYPE_CHECKING:
 SPARSE_INPUT_SHARE = 0.5
 
 
+#: Optimizer steps taken anywhere in this process. Fused Adam moves weights without bumping
+#: their version counters, so the acting copies (``ActorCritic._weights_at``) key on this too.
+_optimizer_steps = [0]
+
+
+def _count_step(*_: object) -> None:
+    _optimizer_steps[0] += 1
+
+
+register_optimizer_step_post_hook(_count_step)
+
+
+def seen_columns(x: torch.Tensor) -> torch.Tensor:
+    """(..., rows, inputs) -> (..., inputs): whether each column is non-zero in some row."""
+    width = next((n for n in (8, 4, 2) if x.shape[-1] % n == 0), 1)
+    if x.dtype == torch.uint8 and width > 1 and x.is_contiguous() and not x.requires_grad:
+        # The rows OR-ed together several bytes at a time: the same columns, faster than any().
+        words = x.numpy().view(np.dtype(f"u{width}"))
+        return torch.from_numpy(np.bitwise_or.reduce(words, axis=-2).view(np.uint8) != 0)
+    return x.any(-2)
+
+
 def _sparse_columns(x: torch.Tensor) -> torch.Tensor | None:
     """The columns of a (batch, inputs) tensor that are non-zero in some row, where they are
     at most ``SPARSE_INPUT_SHARE`` of them (else None: the dense layers are as cheap)."""
-    cols = x.any(0).nonzero().squeeze(1)
+    cols = seen_columns(x).nonzero().squeeze(1)
     return cols if len(cols) <= SPARSE_INPUT_SHARE * x.shape[1] else None
 
 
@@ -65,6 +88,7 @@ class ActorCritic(nn.Module):
         #: During a PPO or eq.-1 update, the first layers' working set (``algos/working_set.py``): the
         #: compact weights that update trains, which the forward pass then reads.
         self.working: WorkingSet | None = None
+        self._transposed: tuple[tuple, list[torch.Tensor]] | None = None
 
     def encoded_shape(self) -> tuple[int, ...]:
         """The shape of one observation's encoding (what the rollout buffer stores)."""
@@ -126,8 +150,22 @@ class ActorCritic(nn.Module):
             return F.relu(F.linear(x, weight_a, actor.bias)), F.relu(F.linear(x, weight_c, critic.bias))
         if cols is None:
             return F.relu(actor(x)), F.relu(critic(x))
-        return (F.relu(F.linear(x, actor.weight.index_select(1, cols), actor.bias)),
-                F.relu(F.linear(x, critic.weight.index_select(1, cols), critic.bias)))
+        weight_a, weight_c = (self._weights_at(cols) if not torch.is_grad_enabled() else
+                              (actor.weight.index_select(1, cols), critic.weight.index_select(1, cols)))
+        return F.relu(F.linear(x, weight_a, actor.bias)), F.relu(F.linear(x, weight_c, critic.bias))
+
+    def _weights_at(self, cols: torch.Tensor) -> list[torch.Tensor]:
+        """The first layers' weights at ``cols`` where no gradient is wanted (acting, evaluation):
+        rows of transposed copies, kept while the layers stay as they are (a rollout's steps),
+        turned back: the same floats in the same layout as the layers' columns, gathered in a
+        fraction of the time (a row is contiguous; a column's elements lie a row apart, each a
+        cache miss once an env step has evicted the layers). Kept until an optimizer steps or
+        the layers change in place."""
+        weights = (self.actor[0].weight, self.critic[0].weight)
+        key = (_optimizer_steps[0], *((id(w), w.data_ptr(), w._version) for w in weights))
+        if self._transposed is None or self._transposed[0] != key:
+            self._transposed = (key, [w.detach().t().contiguous() for w in weights])
+        return [t.index_select(0, cols).t().contiguous() for t in self._transposed[1]]
 
     def _value(self, logits: torch.Tensor, out: torch.Tensor) -> torch.Tensor:
         if self.critic_kind == "q":

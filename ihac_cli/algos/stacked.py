@@ -23,7 +23,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .networks import SPARSE_INPUT_SHARE, ActorCritic
+from .networks import SPARSE_INPUT_SHARE, ActorCritic, seen_columns
 from .ppo import ActRequest, Rollout, mixes, mixture, plain_step
 
 
@@ -160,7 +160,7 @@ class StackedActor:
     def _inputs(net: ActorCritic, enc: torch.Tensor, k: int, n: int) -> tuple[torch.Tensor, torch.Tensor]:
         """The first layers' inputs (K, n, inputs) and which are non-zero per seed (K, inputs)."""
         x = enc.reshape(k, n, -1) if net.enc.elementwise else net.enc.features(enc).reshape(k, n, -1)
-        return x, x.any(1).bool()
+        return x, seen_columns(x)
 
     @torch.inference_mode()
     def act(self, requests: list[ActRequest]) -> list[tuple[Any, ...]]:

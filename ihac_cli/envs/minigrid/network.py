@@ -74,18 +74,18 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
     maps = np.ascontiguousarray(obs.numpy())
     agent = (maps[..., 0] == AGENT).reshape(b, -1).argmax(-1)
     direction = maps.reshape(b, -1, c)[np.arange(b), agent, 3].astype(np.int64) - 1
-    # One gather from the padded map: flat index of (agent + offset), shifted by the padding.
+    # One gather from the padded maps: the flat index of (agent + offset), shifted by the padding.
     p = 3 * w - 2
     ax, ay = agent // h + (w - 1), agent % h + (h - 1)
-    index = _ego_flat_offsets(w)[direction] + (ax * p + ay)[:, None]  # (B, (2w-1)^2)
+    index = _ego_flat_offsets(w)[direction] + (ax * p + ay + np.arange(b) * (p * p))[:, None]  # (B, (2w-1)^2)
     if c == 4:  # move whole cells: the 4 channels of a cell as one int32 (4x fewer elements)
         padded = np.zeros((b, p, p), np.int32)
         padded[:, w - 1:2 * w - 1, h - 1:2 * h - 1] = maps.view(np.int32).reshape(b, w, h)
-        out = np.take_along_axis(padded.reshape(b, p * p), index, 1).view(np.uint8)
+        out = padded.reshape(-1)[index].view(np.uint8)
     else:
         padded = np.zeros((b, p, p, c), maps.dtype)
         padded[:, w - 1:2 * w - 1, h - 1:2 * h - 1] = maps
-        out = np.take_along_axis(padded.reshape(b, p * p, c), index[:, :, None], 1)
+        out = padded.reshape(-1, c)[index]
     return torch.from_numpy(out.reshape(b, 2 * w - 1, 2 * h - 1, c))
 
 
