@@ -2,9 +2,8 @@
 
     python scripts/working_set_sizes.py runs/sweeps/table1-oracle [--json OUT]
 
-A PPO update steps only the first layers' columns in its rollout or with a non-zero Adam
-moment (``ihac_cli/algos/working_set.py``), where they are at most ``WORKING_SET_SHARE`` of the
-inputs. For every run directory under the given ones with a ``checkpoints/latest.pt``: its
+A PPO or eq.-1 update steps only the first layers' columns in its rollout or with a non-zero
+Adam moment (``ihac_cli/algos/working_set.py``). For every run directory under the given ones with a ``checkpoints/latest.pt``: its
 iteration, the inputs, and the columns with a non-zero moment in the actor's and the critic's
 first layer and in either, the set's floor for the next update (the next rollout's columns
 join it). A checkpoint also pickles the run's envs; here it is read as data: tensors and plain
