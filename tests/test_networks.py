@@ -152,7 +152,7 @@ def test_acting_after_the_weights_change_uses_the_new_weights(change):
         with torch.enable_grad():
             return net(obs)
 
-    with torch.no_grad():
+    with torch.inference_mode():  # as PPO.act
         before = net(obs)
     assert all(torch.equal(a, b) for a, b in zip(before, forward_anew(), strict=True))
     if change == "fused adam":
@@ -165,7 +165,34 @@ def test_acting_after_the_weights_change_uses_the_new_weights(change):
     else:
         other = ActorCritic((6, 6, 4), 6, 16, "ego")
         net.load_state_dict(other.state_dict())
-    with torch.no_grad():
+    with torch.inference_mode():
         after = net(obs)
     assert not torch.equal(after[0], before[0])
     assert all(torch.equal(a, b.detach()) for a, b in zip(after, forward_anew(), strict=True))
+
+
+def test_a_frozen_copy_keeps_its_acting_copies_across_other_nets_steps():
+    """Eq. 1's target and the anchor are frozen copies: a copy starts without the original's
+    acting copies, and keeps its own while other networks' optimizers step."""
+    import copy
+
+    net = ActorCritic((6, 6, 4), 6, 16, "ego")
+    obs = torch.zeros(4, 6, 6, 4, dtype=torch.uint8)
+    obs[:, 2, 2, 0], obs[:, 2, 2, 3], obs[:, 1, 3, 0] = 10, 1, 5
+    with torch.inference_mode():
+        net(obs)
+    assert net._transposed is not None
+    frozen = copy.deepcopy(net).requires_grad_(False)
+    assert frozen._transposed is None
+    with torch.no_grad():
+        want = frozen(obs)
+    kept = frozen._transposed[1]
+    opt = torch.optim.Adam(net.parameters(), lr=0.1, fused=True)
+    net(obs)[0].sum().backward()
+    opt.step()
+    with torch.no_grad():
+        again = frozen(obs)
+        assert frozen._transposed[1] is kept and all(torch.equal(a, b) for a, b in zip(again, want, strict=True))
+        frozen.actor[0].weight.add_(1.0)
+        moved = frozen(obs)
+    assert frozen._transposed[1] is not kept and not torch.equal(moved[0], want[0])

@@ -87,13 +87,21 @@ TERMS = {"plain": {}, "critic only": {"critic_only": True}, "anchor and distilla
 CLIPPING = {"never": 1e9, "default": None, "most steps": 0.05}
 
 
+def _bits(t: torch.Tensor) -> torch.Tensor:
+    """A float32 tensor's bit patterns (``torch.equal`` takes -0.0 for +0.0)."""
+    return t.view(torch.int32) if t.dtype == torch.float32 else t
+
+
+def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
+    return a.dtype == b.dtype and torch.equal(_bits(a), _bits(b))
+
+
 def _assert_same(got: tuple[dict, dict], want: tuple[dict, dict]) -> None:
-    assert list(got[0]) == list(want[0]) and all(torch.equal(got[0][k], want[0][k]) for k in want[0])
+    assert list(got[0]) == list(want[0]) and all(_same(got[0][k], want[0][k]) for k in want[0])
     assert list(got[1]) == list(want[1])  # Adam's state in the same order, so checkpoints list it alike
     for i in want[1]:
         assert list(got[1][i]) == list(want[1][i])
-        assert all(torch.equal(got[1][i][k], want[1][i][k]) and got[1][i][k].dtype == want[1][i][k].dtype
-                   for k in want[1][i])
+        assert all(_same(got[1][i][k], want[1][i][k]) for k in want[1][i])
 
 
 @pytest.mark.parametrize("clipping", list(CLIPPING))
@@ -107,7 +115,8 @@ def test_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(mon
     calls, sets, whole = _steps_of_the_set(monkeypatch), _sets(monkeypatch), _whole_norms(monkeypatch)
     got = _state(_trained("TwoDoorKey", 3, TERMS[terms], **limit))
     assert calls[0] > 0 and any(rest > 0 for rest, _ in sets)  # stepped, with columns kept by moments
-    assert (whole[0] > 0) == (clipping == "most steps")
+    if clipping != "default":  # at PPO's own limit a step may come near it, or none
+        assert (whole[0] > 0) == (clipping == "most steps")
     _dense(monkeypatch)
     calls[0] = 0
     want = _state(_trained("TwoDoorKey", 3, TERMS[terms], **limit))
@@ -166,13 +175,16 @@ def test_an_update_stopped_midway_writes_its_set_back():
     steps.send(plain_step(next(steps)))
     ws = algo.net.working
     assert ws is not None and len(ws.rest_cols) > 0
-    leaves = [leaf.detach().clone() for leaf in ws.leaves]
-    rest = [r.clone() for r in ws.rest]
+    copies = [[t.detach().clone() for t in part] for part in
+              (ws.leaves, ws.rest, ws.exp_avgs, ws.rest_exp_avgs, ws.exp_avg_sqs, ws.rest_exp_avg_sqs)]
     steps.close()
     assert algo.net.working is None
-    for layer, leaf, moved in zip((algo.net.actor[0], algo.net.critic[0]), leaves, rest, strict=True):
-        assert torch.equal(layer.weight.detach()[:, ws.cols], leaf)
-        assert torch.equal(layer.weight.detach()[:, ws.rest_cols], moved)
+    for i, layer in enumerate((algo.net.actor[0], algo.net.critic[0])):
+        state = algo.optimizer.state[layer.weight]
+        for whole, (at_cols, at_rest) in ((layer.weight.detach(), (copies[0], copies[1])),
+                                          (state["exp_avg"], (copies[2], copies[3])),
+                                          (state["exp_avg_sq"], (copies[4], copies[5]))):
+            assert torch.equal(whole[:, ws.cols], at_cols[i]) and torch.equal(whole[:, ws.rest_cols], at_rest[i])
 
 
 def test_a_forward_over_other_columns_during_an_update_of_the_set_is_refused():
@@ -222,3 +234,38 @@ def test_ihacs_phase_i_steps_the_set_and_equals_the_whole_layers(monkeypatch, tm
         if not dense:
             assert in_phase_i[0] > 0  # eq. 1's updates stepped a set
     assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[1])
+
+
+def test_a_layer_no_step_moves_gets_no_adam_state_as_with_the_whole_layers(monkeypatch, tmp_path):
+    """Eq. 1's policy-only variant (NP+NS+IL) never gives the critic a gradient in phase I: after
+    each of its updates Adam's state, which checkpoints hold, has no entry for the critic's
+    layers, with the set or without, and the same floats in the entries it has."""
+    from ihac_cli.algos import ihac
+    from ihac_cli.trainer import train
+
+    update_il, after = ihac.update_il, []
+
+    def recorded(cfg, net, optimizer, buf, shuffler, train_value):
+        out = update_il(cfg, net, optimizer, buf, shuffler, train_value)
+        assert not train_value
+        names = {id(p): n for n, p in net.named_parameters()}
+        after.append({names[id(p)]: {k: v.clone() for k, v in st.items()} for p, st in optimizer.state.items()})
+        return out
+
+    monkeypatch.setattr(ihac, "update_il", recorded)
+    cfg = TrainConfig(env="TwoDoorKey", method="ihac", variant="NP+NS+IL", iterations=4, num_envs=2,
+                      trajectories_per_iteration=4, llm_backend="oracle", eval_every=4, eval_episodes=1,
+                      final_eval_episodes=1, pretrain_fraction=0.75).validate()
+    calls, runs = _steps_of_the_set(monkeypatch), []
+    for dense in (False, True):
+        if dense:
+            _dense(monkeypatch)
+        run = tmp_path / ("dense" if dense else "set")
+        run.mkdir()
+        after.clear()
+        train(cfg, run, progress=False)
+        runs.append(list(after))
+    assert calls[0] > 0 and len(runs[0]) == len(runs[1]) >= 2
+    for got, want in zip(*runs, strict=True):
+        assert list(got) == list(want) and "critic.0.weight" not in want and "actor.0.weight" in want
+        assert all(_same(got[n][k], want[n][k]) for n in want for k in want[n])

@@ -44,7 +44,7 @@ register_optimizer_step_post_hook(_count_step)
 def seen_columns(x: torch.Tensor) -> torch.Tensor:
     """(..., rows, inputs) -> (..., inputs): whether each column is non-zero in some row."""
     width = next((n for n in (8, 4, 2) if x.shape[-1] % n == 0), 1)
-    if x.dtype == torch.uint8 and width > 1 and x.is_contiguous() and not x.requires_grad:
+    if x.dtype == torch.uint8 and width > 1 and x.device.type == "cpu" and x.is_contiguous() and not x.requires_grad:
         # The rows OR-ed together several bytes at a time: the same columns, faster than any().
         words = x.numpy().view(np.dtype(f"u{width}"))
         return torch.from_numpy(np.bitwise_or.reduce(words, axis=-2).view(np.uint8) != 0)
@@ -89,6 +89,10 @@ class ActorCritic(nn.Module):
         #: compact weights that update trains, which the forward pass then reads.
         self.working: WorkingSet | None = None
         self._transposed: tuple[tuple, list[torch.Tensor]] | None = None
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()
+        return {**state, "_transposed": None}  # copies and pickles leave the acting copies behind
 
     def encoded_shape(self) -> tuple[int, ...]:
         """The shape of one observation's encoding (what the rollout buffer stores)."""
@@ -160,9 +164,12 @@ class ActorCritic(nn.Module):
         turned back: the same floats in the same layout as the layers' columns, gathered in a
         fraction of the time (a row is contiguous; a column's elements lie a row apart, each a
         cache miss once an env step has evicted the layers). Kept until an optimizer steps or
-        the layers change in place."""
+        the layers change in place; not seen: writes through ``.data`` and a call of
+        ``torch.optim``'s functional kernels (which nothing here makes on these layers)."""
         weights = (self.actor[0].weight, self.critic[0].weight)
-        key = (_optimizer_steps[0], *((id(w), w.data_ptr(), w._version) for w in weights))
+        # Frozen layers (eq. 1's target, the anchor) no optimizer steps: only in-place writes move them.
+        steps = _optimizer_steps[0] if any(w.requires_grad for w in weights) else None
+        key = (steps, *((id(w), w.data_ptr(), w._version) for w in weights))
         if self._transposed is None or self._transposed[0] != key:
             self._transposed = (key, [w.detach().t().contiguous() for w in weights])
         return [t.index_select(0, cols).t().contiguous() for t in self._transposed[1]]

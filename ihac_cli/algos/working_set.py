@@ -51,9 +51,9 @@ SIMD_FLOATS = 16
 
 #: Where the copies' gradient norm is below the limit by more than this share, the whole
 #: layers' norm (the same squares summed in another order, off by far less) is below it too,
-#: and nothing is clipped either way. Within it the whole layers' norm is taken: at most a few
-#: steps in a hundred (0.4-0.7 % of TwoDoorKey's and SimpleDoorKey's PPO minibatch steps over a
-#: run's first 40 iterations were clipped at all).
+#: and nothing is clipped either way. Within it the whole layers' norm is taken: rarely (none of
+#: TwoDoorKey's and SimpleDoorKey's first 300 PPO minibatch steps, 0.4 % and 0.7 % of the rest of
+#: their first 40 iterations).
 CLIP_MARGIN = 0.01
 
 
@@ -65,6 +65,9 @@ class WorkingSet:
         self.weights = [net.actor[0].weight, net.critic[0].weight]
         self.optimizer = optimizer
         self.params = list(net.parameters())
+        # Adam's state as torch.optim.Adam begins it; a layer that no step of the update moves
+        # (the critic of eq. 1's policy-only variant) must come out without one, as it would.
+        self.begun = [not optimizer.state.get(w) for w in self.weights]
         states = [self._state(w) for w in self.weights]
         self.cols, self.rest_cols = cols, rest
         with torch.no_grad():
@@ -80,14 +83,6 @@ class WorkingSet:
         # level with the layers' (which are Adam's state itself).
         self.rest_steps = [s.clone() for s in self.steps]
         self._whole_grads: list[torch.Tensor] | None = None
-
-    @staticmethod
-    def columns_of(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor) -> torch.Tensor:
-        """The working set of an update over the input columns ``cols``: those and the columns
-        with a non-zero Adam moment in either first layer, in input order."""
-        touched = torch.zeros(net.actor[0].weight.shape[1], dtype=torch.bool)
-        touched[cols] = True
-        return (touched | moved(net, optimizer)).nonzero().squeeze(1)
 
     def _state(self, weight: torch.Tensor) -> dict[str, torch.Tensor]:
         """Adam's state of ``weight``, begun as ``torch.optim.Adam`` begins it (fused)."""
@@ -168,6 +163,9 @@ class WorkingSet:
         with torch.no_grad():
             for i, weight in enumerate(self.weights):
                 state = self.optimizer.state[weight]
+                if self.begun[i] and not float(state["step"]):  # begun here and never stepped
+                    del self.optimizer.state[weight]
+                    continue
                 for cols, leaf, m, v in ((self.cols, self.leaves[i], self.exp_avgs[i], self.exp_avg_sqs[i]),
                                          (self.rest_cols, self.rest[i], self.rest_exp_avgs[i],
                                           self.rest_exp_avg_sqs[i])):

@@ -71,7 +71,7 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
     b, w, h, c = obs.shape
     if w != h:
         raise ValueError("egocentric encoding needs a square map")
-    maps = np.ascontiguousarray(obs.numpy())
+    maps = np.ascontiguousarray(obs.numpy(force=True))
     agent = (maps[..., 0] == AGENT).reshape(b, -1).argmax(-1)
     direction = maps.reshape(b, -1, c)[np.arange(b), agent, 3].astype(np.int64) - 1
     # One gather from the padded maps: the flat index of (agent + offset), shifted by the padding.
@@ -86,7 +86,7 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
         padded = np.zeros((b, p, p, c), maps.dtype)
         padded[:, w - 1:2 * w - 1, h - 1:2 * h - 1] = maps
         out = padded.reshape(-1, c)[index]
-    return torch.from_numpy(out.reshape(b, 2 * w - 1, 2 * h - 1, c))
+    return torch.from_numpy(out.reshape(b, 2 * w - 1, 2 * h - 1, c)).to(obs.device)
 
 
 @functools.lru_cache(maxsize=8)
