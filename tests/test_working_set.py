@@ -124,12 +124,15 @@ def test_an_update_of_the_working_set_is_the_whole_layers_update_bit_for_bit(mon
     _assert_same(got, want)
 
 
-def test_simpledoorkeys_updates_step_the_set_and_equal_the_whole_layers(monkeypatch):
+def test_layers_under_the_size_step_whole_and_over_it_the_set_equals_them(monkeypatch):
+    """SimpleDoorKey's 1,444 x 64 layers are under ``MIN_LAYER_WEIGHTS``: the whole layers'
+    update, as before. With the floor lowered they step the set, bit for bit the same."""
     calls = _steps_of_the_set(monkeypatch)
-    got = _state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05))
+    want = _state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05))
+    assert calls[0] == 0
+    monkeypatch.setattr(working_set, "MIN_LAYER_WEIGHTS", 1)
+    _assert_same(_state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05)), want)
     assert calls[0] > 0
-    _dense(monkeypatch)
-    _assert_same(got, _state(_trained("SimpleDoorKey", 3, max_grad_norm=0.05)))
 
 
 def test_hidden_units_off_the_kernels_width_step_the_whole_layers(monkeypatch):

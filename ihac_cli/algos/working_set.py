@@ -49,6 +49,12 @@ if TYPE_CHECKING:
 #: 16, a compact copy and the whole layer have no such remainder: each element the same floats.
 SIMD_FLOATS = 16
 
+#: The layers' weights below which the whole layers' update is the cheaper: SimpleDoorKey's
+#: 1,444 x 64 stay in the cache, and the set's copies in and out of an update cost more than
+#: its steps save (a late SimpleDoorKey PPO update, 296 samples: 21.4 ms with the set, 19.3 ms
+#: without; a TwoDoorKey one of 6,084 x 64: 138.7 ms against 192.7, ``speed-0.5.3/set-or-not.txt``).
+MIN_LAYER_WEIGHTS = 2**17
+
 #: Where the copies' gradient norm is below the limit by more than this share, the whole
 #: layers' norm (the same squares summed in another order, off by far less) is below it too,
 #: and nothing is clipped either way. Within it the whole layers' norm is taken: rarely (none of
@@ -188,10 +194,12 @@ def moved(net: ActorCritic, optimizer: torch.optim.Optimizer) -> torch.Tensor:
 
 
 def applies(net: ActorCritic, optimizer: torch.optim.Optimizer, cols: torch.Tensor | None) -> bool:
-    """Whether an update over the input columns ``cols`` can step a working set: the columns
-    are selected, the optimizer is the fused Adam this module reproduces, and the layers'
-    hidden units are a multiple of ``SIMD_FLOATS``."""
+    """Whether an update over the input columns ``cols`` steps a working set: the columns are
+    selected, the layers hold at least ``MIN_LAYER_WEIGHTS``, the optimizer is the fused Adam
+    this module reproduces, and the layers' hidden units are a multiple of ``SIMD_FLOATS``."""
     if cols is None or not isinstance(optimizer, torch.optim.Adam) or len(optimizer.param_groups) != 1:
+        return False
+    if net.actor[0].weight.numel() < MIN_LAYER_WEIGHTS:
         return False
     group = optimizer.param_groups[0]
     return (bool(group["fused"]) and not group["amsgrad"] and not group["maximize"] and group["weight_decay"] == 0
