@@ -3,8 +3,8 @@
     python scripts/working_set_sizes.py runs/sweeps/table1-oracle [--json OUT]
 
 A PPO or eq.-1 update steps only the first layers' columns in its rollout or with a non-zero
-Adam moment (``ihac_cli/algos/working_set.py``). For every run directory under the given ones with a ``checkpoints/latest.pt``: its
-iteration, the inputs, and the columns with a non-zero moment in the actor's and the critic's
+Adam moment (``ihac_cli/algos/working_set.py``). For every run directory under the given ones
+with a ``checkpoints/latest.pt``: its iteration, the inputs, and the columns with a non-zero moment in the actor's and the critic's
 first layer and in either, the set's floor for the next update (the next rollout's columns
 join it). A checkpoint also pickles the run's envs; here it is read as data: tensors and plain
 containers as ``torch.load(weights_only=True)`` allows them, and anything else (the envs) as an
@@ -22,6 +22,8 @@ from pathlib import Path
 
 import torch
 from torch._weights_only_unpickler import _get_allowed_globals
+
+from ihac_cli.algos.working_set import moment_columns
 
 
 class _Opaque:
@@ -75,7 +77,7 @@ def _sizes(run: Path) -> dict | None:
         if moments is None:
             out[layer] = 0
             continue
-        touched = (moments["exp_avg"] != 0).any(0) | (moments["exp_avg_sq"] != 0).any(0)
+        touched = moment_columns(moments)
         out[layer] = int(touched.sum())
         either = touched if either is None else either | touched
     out["either"] = 0 if either is None else int(either.sum())

@@ -161,9 +161,9 @@ class ActorCritic(nn.Module):
     def _weights_at(self, cols: torch.Tensor) -> list[torch.Tensor]:
         """The first layers' weights at ``cols`` where no gradient is wanted (acting, evaluation):
         rows of transposed copies, kept while the layers stay as they are (a rollout's steps),
-        turned back: the same floats in the same layout as the layers' columns, gathered in a
-        fraction of the time (a row is contiguous; a column's elements lie a row apart, each a
-        cache miss once an env step has evicted the layers). Kept until an optimizer steps or
+        turned back: the same floats in the same layout as the layers' columns, gathered faster
+        (a row is contiguous; a column's elements lie a row apart, each a cache miss once an env
+        step has evicted the layers). Kept until an optimizer steps or
         the layers change in place; not seen: writes through ``.data`` and a call of
         ``torch.optim``'s functional kernels (which nothing here makes on these layers)."""
         weights = (self.actor[0].weight, self.critic[0].weight)

@@ -118,15 +118,10 @@ class WorkingSet:
         total = nn.utils.get_total_norm([p.grad for p in holders], foreach=True)
         if float(total) * (1 + CLIP_MARGIN) + 1e-6 < max_norm:
             return  # within the limit, by more than any difference in summation order
-        whole = self._whole()
-        grads = []
-        for p in self.params:
-            i = next((j for j, w in enumerate(self.weights) if w is p), None)
-            if i is None:
-                if p.grad is not None:
-                    grads.append(p.grad)
-            elif self.leaves[i].grad is not None:
-                grads.append(whole[i].index_copy_(1, self.cols, self.leaves[i].grad))
+        whole = {id(w): buf for w, buf in zip(self.weights, self._whole(), strict=True)}
+        # The whole layers' gradients in the network's order, as clip_gradients would see them.
+        grads = [whole[id(p)].index_copy_(1, self.cols, swap[id(p)].grad) if id(p) in swap else p.grad
+                 for p in self.params if (swap.get(id(p), p)).grad is not None]
         total = nn.utils.get_total_norm(grads, foreach=True)
         if (max_norm / (total + 1e-6)).item() < 1.0:
             nn.utils.clip_grads_with_norm_(holders, max_norm, total, foreach=True)
@@ -183,13 +178,18 @@ class WorkingSet:
             held[p] = held.pop(p)
 
 
+def moment_columns(state: dict[str, torch.Tensor]) -> torch.Tensor:
+    """Per input column of a (hidden, inputs) weight's Adam state, whether a moment is non-zero."""
+    return (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
+
+
 def moved(net: ActorCritic, optimizer: torch.optim.Optimizer) -> torch.Tensor:
     """Per input column, whether either first layer has a non-zero Adam moment there."""
     out = torch.zeros(net.actor[0].weight.shape[1], dtype=torch.bool)
     for weight in (net.actor[0].weight, net.critic[0].weight):
         state = optimizer.state.get(weight)
         if state:
-            out |= (state["exp_avg"] != 0).any(0) | (state["exp_avg_sq"] != 0).any(0)
+            out |= moment_columns(state)
     return out
 
 

@@ -67,7 +67,8 @@ def egocentric(obs: torch.Tensor) -> torch.Tensor:
     """(B, W, W, C) memory maps -> (B, 2W-1, 2W-1, C): shifted so the agent sits at the
     centre (W-1, W-1) and turned so the cell it faces is always (W-1, W-2) and the cell
     to its right (W, W-1). Nothing is dropped; cells beyond the map read as unseen (0).
-    In NumPy: a step's handful of small integer operations cost a fifth of torch's dispatch."""
+    In NumPy: at a step's sizes (8-24 maps) its small integer operations cost less there than
+    torch's dispatch of each."""
     b, w, h, c = obs.shape
     if w != h:
         raise ValueError("egocentric encoding needs a square map")
